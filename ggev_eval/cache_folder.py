@@ -13,7 +13,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from ggev_eval.runlock import run_lock
+from ggev_eval.runlock import holder, run_lock
 from ggev_eval.store import discard_cache, item_problem, layout_files
 
 __all__ = ["find_caches", "summarize", "verify", "clear"]
@@ -60,7 +60,8 @@ def summarize(root: Path) -> dict[str, Any]:
         elif parts[0] == "predictions" and path.suffix == ".npy" and not parts[-1].startswith("."):
             counts = predictions.setdefault(f"{parts[1]}/{parts[2]}", {})
             counts[parts[3]] = counts.get(parts[3], 0) + 1
-    return {"cache": str(root), "schema": manifest.get("schema"), "protocol": manifest.get("protocol"),
+    return {"cache": str(root), "in_use_by": holder(_run_folder(root)),
+            "schema": manifest.get("schema"), "protocol": manifest.get("protocol"),
             "protocol_hash": manifest.get("protocol_hash"), "method": manifest.get("method"),
             "method_fingerprint": manifest.get("method_fingerprint"),
             "entries": {name: dict(sorted(c.items())) for name, c in sorted(stats.items())},

@@ -27,7 +27,7 @@ from typing import Iterator
 from ggev_eval.errors import UserError
 from ggev_eval.provenance import utc_now
 
-__all__ = ["LOCK_NAME", "RunLockedError", "run_lock"]
+__all__ = ["LOCK_NAME", "RunLockedError", "holder", "run_lock"]
 
 #: The lock file's name inside the run folder.
 LOCK_NAME = ".ggev-eval.lock"
@@ -99,5 +99,37 @@ def run_lock(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
             with _held_guard:
                 del _held[key]
             fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+def holder(out_dir: str | os.PathLike[str]) -> dict[str, str] | None:
+    """Who holds run folder ``out_dir``'s lock now (``{"pid", "started"}``), or ``None`` when no run does.
+
+    A read-only probe for ``ggev-eval cache list``: it never creates the lock file, and it takes the lock
+    only for the instant of the test (a run starting in that instant fails as it would against any holder,
+    so the probe is not used where a run may be starting, only to show the state). This process's own locks
+    count as held.
+    """
+    import fcntl
+
+    folder = Path(out_dir)
+    with _held_guard:
+        if str(folder.resolve()) in _held:
+            return {"pid": str(os.getpid()), "started": "(this process)"}
+    try:
+        fd = os.open(folder / LOCK_NAME, os.O_RDWR)
+    except OSError:
+        return None  # no lock file (no run ever used the folder) or unreadable: nothing holds it
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except OSError as error:
+            if error.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+            pid, started = _holder(fd)
+            return {"pid": pid, "started": started}
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
     finally:
         os.close(fd)

@@ -28,6 +28,10 @@ __all__ = ["to_float", "to_json", "to_csv", "format_value", "is_number_cell", "N
 #: A table cell with no value.
 NO_VALUE = "-"
 
+#: From this magnitude on a table cell is written in exponent form (a table column stays readable; an EPE of
+#: 1e9 px only arises from a nonsensical ground truth or prediction, such as ETH3D's 1e38 "no data" values).
+LARGE = 1e9
+
 
 def to_float(value: Any) -> float | None:
     """A value from any contract file (number, ``"inf"``/``"-inf"``, ``null``, a CSV cell) as a float or ``None``.
@@ -69,12 +73,18 @@ def to_csv(value: Any) -> str:
 
 def format_value(value: Any, decimals: int = 2, *, spec: str | None = None) -> str:
     """A table cell: the number rounded to ``decimals`` (or formatted with ``spec``, e.g. ``".8g"``),
-    ``inf``/``-inf`` for an infinite value, ``-`` for no value."""
+    ``inf``/``-inf`` for an infinite value, ``-`` for no value; from :data:`LARGE` on in exponent form.
+
+    >>> format_value(12.345), format_value(1e38), format_value(-2.5e9, 1), format_value(None)
+    ('12.35', '1.00e+38', '-2.5e+09', '-')
+    """
     number = to_float(value)
     if number is None:
         return NO_VALUE
     if math.isinf(number):
         return "inf" if number > 0 else "-inf"
+    if spec is None and abs(number) >= LARGE:
+        return format(number, f".{decimals}e")  # 1e38 as 1.00e+38, not 39 digits of fixed point
     return format(number, spec if spec is not None else f".{decimals}f")
 
 

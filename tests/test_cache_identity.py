@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -17,6 +18,7 @@ from ggev_eval import io
 from ggev_eval.cli import main
 from ggev_eval.demo import demo_root
 from ggev_eval.results import read_results
+from ggev_eval.runlock import run_lock
 
 SCENES = ("demo_atrium_1l", "demo_boxes_1s", "demo_corridor_1l")
 
@@ -261,8 +263,12 @@ def test_cache_list_verify_repair_and_clear(demo: Path, tmp_path: Path, capsys):
     (listed,) = json.loads(capsys.readouterr().out)["caches"]
     assert listed["schema"] == "ggev-eval/cache/4" and listed["method"] == "folder" and listed["protocol"] == "eth3d"
     assert listed["entries"] == {"eth3d": {"default": 3}} and listed["bytes"] > 0 and listed["foreign"] == []
+    assert listed["in_use_by"] is None
     assert json.loads((out / "cache_list.json").read_text())["caches"] == [listed]
     assert main(["cache", "list", str(out)]) == 0 and "eth3d: 3 @default" in capsys.readouterr().out
+    with run_lock(out):  # a run using the folder shows in the list
+        assert main(["cache", "list", str(out), "--json"]) == 0
+        assert json.loads(capsys.readouterr().out)["caches"][0]["in_use_by"]["pid"] == str(os.getpid())
 
     assert main(["cache", "verify", str(out), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["caches"][0]["damaged"] == []

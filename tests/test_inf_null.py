@@ -144,7 +144,9 @@ def test_ground_truth_of_1e38_gives_an_infinite_rms(demo_dir: Path, tmp_path: Pa
                      "--quiet", "--only", "eth3d"]) == 0
     metrics = _check_csv_agrees(out)["benchmarks"]["eth3d"]["metrics"]
     assert metrics["noc/rms"] == "inf" and isinstance(metrics["noc/epe"], float)
-    assert " inf " in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert " inf " in printed and ("e+37" in printed or "e+38" in printed)  # the EPE, in exponent form
+    assert "0000000000" not in printed  # never 39 digits of fixed point
 
 
 def test_report_and_regress_show_inf(demo_dir: Path, tmp_path: Path, capsys):

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from ggev_eval import runlock
 from ggev_eval.runlock import LOCK_NAME, RunLockedError, run_lock
 
 _HOLD = """
@@ -109,3 +110,19 @@ def test_every_runner_path_takes_the_lock(tmp_path: Path, holder: subprocess.Pop
         with pytest.raises(RunLockedError, match=f"pid {holder.pid}"):
             call()
     assert not (out / "cache").exists()
+
+
+def test_holder_reports_who_uses_a_folder_and_creates_nothing(tmp_path: Path, holder: subprocess.Popen):
+    used = runlock.holder(tmp_path / "run")
+    assert used is not None and used["pid"] == str(holder.pid) and used["started"].startswith("20")
+    fresh = tmp_path / "never-run"
+    fresh.mkdir()
+    assert runlock.holder(fresh) is None and not (fresh / LOCK_NAME).exists()
+    holder.kill()
+    holder.wait()
+    assert runlock.holder(tmp_path / "run") is None  # the kernel dropped it with the process
+    with run_lock(tmp_path / "run"):
+        assert runlock.holder(tmp_path / "run")["started"] == "(this process)"
+        with run_lock(tmp_path / "run"):  # the probe left the lock as it was: still re-entrant here
+            pass
+    assert runlock.holder(tmp_path / "run") is None

@@ -1,6 +1,6 @@
 """``ggev-eval cache list|verify|clear DIR``: see and mend a run folder's prediction cache (issue 8 §7).
 
-``list`` shows what each cache under DIR holds (schema, protocol, method, entries with their cached
+``list`` shows what each cache under DIR holds (whether a run is using it now, schema, protocol, method, entries with their cached
 samples, sizes, foreign files); ``verify`` re-reads every cached item and reports damaged ones, and with
 ``--repair`` drops them (the next run recomputes those samples); ``clear`` deletes the cache's own files
 and refuses, listing them, when anything else is there. Each writes ``DIR/cache_<action>.json`` beside
@@ -33,9 +33,11 @@ def _render(action: str, report: dict) -> None:
             entries = "; ".join(f"{name}: " + ", ".join(f"{n} @{iters}" for iters, n in counts.items())
                                 for name, counts in cache["entries"].items()) or "-"
             preds = sum(sum(c.values()) for c in cache["predictions"].values())
-            rows.append([cache["cache"], cache["schema"] or "-", cache["protocol"] or "-", cache["method"] or "-",
+            user = cache.get("in_use_by")
+            state = f"in use (pid {user['pid']}, started {user['started']})" if user else "free"
+            rows.append([cache["cache"], state, cache["schema"] or "-", cache["protocol"] or "-", cache["method"] or "-",
                          entries, str(preds), _size(cache["bytes"]), str(len(cache["foreign"]))])
-        headers = ["Cache", "Schema", "Protocol", "Method", "Statistics (samples @iters)", "Predictions", "Size",
+        headers = ["Cache", "Run", "Schema", "Protocol", "Method", "Statistics (samples @iters)", "Predictions", "Size",
                    "Foreign"]
         notes = ["`ggev-eval cache verify DIR` re-reads every item; `cache clear DIR` deletes the cache's own files."]
     elif action == "verify":
