@@ -51,6 +51,19 @@ def _holder(fd: int) -> tuple[str, str]:
     return "?", "?"
 
 
+def _try_flock(fd: int, mode: int) -> tuple[str, str] | None:
+    """Take ``flock`` ``mode`` without waiting: ``None`` when taken, else the holder's (pid, start time)."""
+    import fcntl
+
+    try:
+        fcntl.flock(fd, mode | fcntl.LOCK_NB)
+    except OSError as error:
+        if error.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            raise
+        return _holder(fd)
+    return None
+
+
 @contextmanager
 def run_lock(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
     """Hold the exclusive lock of run folder ``out_dir`` (created if needed) for the ``with`` block.
@@ -81,12 +94,9 @@ def run_lock(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
     path = folder / LOCK_NAME
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)  # never O_TRUNC: the holder's pid is in there
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as error:
-            if error.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise
-            pid, started = _holder(fd)
+        taken = _try_flock(fd, fcntl.LOCK_EX)
+        if taken is not None:
+            pid, started = taken
             raise RunLockedError(f"another run (pid {pid}, started {started}) is using {folder}; "
                                  f"wait for it to finish or choose another --out") from None
         os.ftruncate(fd, 0)
@@ -122,13 +132,9 @@ def holder(out_dir: str | os.PathLike[str]) -> dict[str, str] | None:
     except OSError:
         return None  # no lock file (no run ever used the folder) or unreadable: nothing holds it
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-        except OSError as error:
-            if error.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise
-            pid, started = _holder(fd)
-            return {"pid": pid, "started": started}
+        taken = _try_flock(fd, fcntl.LOCK_SH)
+        if taken is not None:
+            return {"pid": taken[0], "started": taken[1]}
         fcntl.flock(fd, fcntl.LOCK_UN)
         return None
     finally:
