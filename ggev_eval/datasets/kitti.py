@@ -107,10 +107,10 @@ def _read_maps(gt: Path, noc: Path, mask: Path, read_mask: Callable[[Path], np.n
     """Both KITTI ground truths: ``disparity, valid`` of the occluded map (``all``), the non-occluded
     map's valid pixels within it (``noc``) and the dataset's third map, read by ``read_mask``, each the
     occluded map's size."""
-    from ggev_eval.io import read_kitti_disparity
+    from ggev_eval.io import read_kitti_disparity, read_kitti_valid
 
     disparity, valid = read_kitti_disparity(gt)
-    _, noc_valid = read_kitti_disparity(noc)
+    noc_valid = read_kitti_valid(noc)  # only its region: no disparities decoded
     _same_shape(gt, valid, noc, noc_valid)
     third = read_mask(mask)
     _same_shape(gt, valid, mask, third)

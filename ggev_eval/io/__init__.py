@@ -33,8 +33,10 @@ from .masks import (
 from .pfm import encode_pfm, read_pfm, read_pfm_header, write_pfm
 from .png16 import (
     decode_kitti_disparity,
+    decode_kitti_prediction,
     encode_kitti_disparity,
     read_kitti_disparity,
+    read_kitti_valid,
     read_png16,
     write_kitti_disparity,
     write_png16,
@@ -45,7 +47,8 @@ __all__ = [
     "require_file",
     "atomic_path", "atomic_write_bytes", "atomic_write_text", "atomic_write_json",
     "read_pfm", "write_pfm", "encode_pfm", "read_pfm_header",
-    "read_png16", "write_png16", "read_kitti_disparity", "decode_kitti_disparity", "encode_kitti_disparity",
+    "read_png16", "write_png16", "read_kitti_disparity", "read_kitti_valid", "decode_kitti_disparity", "decode_kitti_prediction",
+    "encode_kitti_disparity",
     "write_kitti_disparity",
     "read_image", "read_image_float", "read_image_size", "write_image", "to_rgb8", "PngInfo", "read_png_info",
     "NOCC_NONOCCLUDED", "NOCC_OCCLUDED", "NOCC_UNKNOWN", "read_nocc_mask", "write_nocc_mask", "nocc_regions",

@@ -1,4 +1,5 @@
-"""Shared PNG plumbing: read the IHDR facts (bit depth, colour type) and decode with OpenCV.
+"""Shared PNG plumbing: read the IHDR facts (bit depth, colour type) and decode (the fast exact decoder of
+:mod:`.pngdecode` for the greyscale files it handles, OpenCV for every other file and for every error).
 
 The benchmark formats are defined on PNG's own terms (KITTI: "16-bit grayscale PNG"), so files are
 checked against the IHDR chunk, not just the array OpenCV returns, and errors can say exactly what a
@@ -17,6 +18,7 @@ import numpy as np
 
 from .atomic import atomic_write_bytes
 from .errors import FileFormatError, require_file
+from .pngdecode import decode_gray
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _COLOUR_TYPES = {0: "grayscale", 2: "RGB", 3: "palette", 4: "grayscale+alpha", 6: "RGBA"}
@@ -64,9 +66,17 @@ def read_png_bytes(path: str | os.PathLike[str]) -> tuple[Path, bytes]:
     return path, path.read_bytes()
 
 
-def decode_png(path: Path, data: bytes, info: PngInfo, error: type[FileFormatError]) -> np.ndarray:
-    """Decode with ``IMREAD_UNCHANGED`` (no colour conversion, no EXIF rotation); check the shape."""
-    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+def decode_png(path: Path, data: bytes, info: PngInfo, error: type[FileFormatError], *,
+               scratch: bool = False) -> np.ndarray:
+    """Decode as OpenCV's ``IMREAD_UNCHANGED`` does (no colour conversion, no EXIF rotation); check the shape.
+
+    :func:`~.pngdecode.decode_gray` returns the same array for the greyscale files it handles; anything it
+    declines (or a damaged file) is decoded by OpenCV, so arrays and errors are OpenCV's. ``scratch``: the
+    result may be this thread's scratch memory (see :func:`~.pngdecode.decode_gray`): use it at once.
+    """
+    image = decode_gray(data, scratch=scratch)
+    if image is None:
+        image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise error(path, f"{info.description} could not be decoded (corrupt or truncated data)")
     if image.shape[0] != info.height or image.shape[1] != info.width:
@@ -76,14 +86,21 @@ def decode_png(path: Path, data: bytes, info: PngInfo, error: type[FileFormatErr
 
 
 def read_gray_png(path: str | os.PathLike[str], error: type[FileFormatError], *, depths: tuple[int, ...],
-                  what: str) -> np.ndarray:
-    """Read a single-channel PNG whose bit depth is in ``depths``; anything else raises ``error``."""
-    path, data = read_png_bytes(path)
+                  what: str, data: bytes | None = None, scratch: bool = False) -> np.ndarray:
+    """Read a single-channel PNG whose bit depth is in ``depths``; anything else raises ``error``.
+
+    ``data``: the file's bytes when the caller has read them already (decoded from memory; ``path`` then
+    only names the file in errors). ``scratch``: as for :func:`decode_png`.
+    """
+    if data is None:
+        path, data = read_png_bytes(path)
+    else:
+        path = Path(path)
     info = png_info(path, data, error)
     if info.colour_type != 0 or info.bit_depth not in depths:
         wanted = " or ".join(f"{d}-bit" for d in depths)
         raise error(path, f"{info.description}, expected a {wanted} single-channel (grayscale) PNG for {what}")
-    image = decode_png(path, data, info, error)
+    image = decode_png(path, data, info, error, scratch=scratch)
     if image.ndim != 2:
         raise error(path, f"decoded to {image.shape[2]} channels, expected 1 for {what}")
     return image

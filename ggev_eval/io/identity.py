@@ -9,6 +9,7 @@ filesystems or with ``cp -p``, its mtime.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import stat
 from pathlib import Path
@@ -17,7 +18,7 @@ from typing import Any, Iterable
 from ggev_eval.errors import InputError
 from ggev_eval.provenance import sha256_file
 
-__all__ = ["file_identity", "identities"]
+__all__ = ["file_identity", "identities", "read_identified"]
 
 
 def file_identity(path: str | os.PathLike[str], *, content: bool = False) -> dict[str, Any]:
@@ -31,12 +32,36 @@ def file_identity(path: str | os.PathLike[str], *, content: bool = False) -> dic
         info = resolved.stat()
     except FileNotFoundError:
         raise InputError(f"{path}: no such file (an input of this sample)") from None
-    if not stat.S_ISREG(info.st_mode):
-        raise InputError(f"{path}: not a regular file (an input of this sample)")
-    identity: dict[str, Any] = {"path": str(resolved), "size": int(info.st_size), "mtime_ns": int(info.st_mtime_ns)}
+    identity = _stat_identity(path, resolved, info)
     if content:
         identity["sha256"] = sha256_file(resolved)
     return identity
+
+
+def read_identified(path: str | os.PathLike[str]) -> tuple[bytes, dict[str, Any]]:
+    """The bytes of one file and its :func:`file_identity` with ``content=True``, from a single read: the
+    size and time come from the open file, the sha256 from the very bytes returned (so a caller that
+    decodes them keys its result on exactly what it decoded).
+
+    Raises:
+        InputError: The file is missing or is not a regular file (the message names the path).
+    """
+    resolved = Path(path).resolve()
+    try:
+        _stat_identity(path, resolved, resolved.stat())  # never open a FIFO or a device
+        with open(resolved, "rb") as handle:
+            identity = _stat_identity(path, resolved, os.fstat(handle.fileno()))
+            data = handle.read()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file (an input of this sample)") from None
+    identity["sha256"] = hashlib.sha256(data).hexdigest()
+    return data, identity
+
+
+def _stat_identity(path: str | os.PathLike[str], resolved: Path, info: os.stat_result) -> dict[str, Any]:
+    if not stat.S_ISREG(info.st_mode):
+        raise InputError(f"{path}: not a regular file (an input of this sample)")
+    return {"path": str(resolved), "size": int(info.st_size), "mtime_ns": int(info.st_mtime_ns)}
 
 
 def identities(paths: Iterable[str | os.PathLike[str]]) -> list[dict[str, Any]]:

@@ -18,21 +18,27 @@ __all__ = [
     "read_png16",
     "write_png16",
     "read_kitti_disparity",
+    "read_kitti_valid",
     "decode_kitti_disparity",
+    "decode_kitti_prediction",
     "encode_kitti_disparity",
     "write_kitti_disparity",
 ]
 
 
-def read_png16(path: str | os.PathLike[str]) -> np.ndarray:
-    """Read a 16-bit single-channel PNG as ``(H, W)`` uint16.
+def read_png16(path: str | os.PathLike[str], data: bytes | None = None, *, scratch: bool = False) -> np.ndarray:
+    """Read a 16-bit single-channel PNG as ``(H, W)`` uint16 (from ``data``, its bytes, when already read).
+
+    ``scratch``: the array may be this thread's scratch memory, valid until its next such read (for a
+    caller that converts it at once; :func:`ggev_eval.io.pngdecode.decode_gray`).
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
         DisparityFormatError: not a PNG, not 16-bit, or not single-channel (an 8-bit or RGB file is
             never silently rescaled: it is the wrong file).
     """
-    return read_gray_png(path, DisparityFormatError, depths=(16,), what="a KITTI 16-bit disparity map")
+    return read_gray_png(path, DisparityFormatError, depths=(16,), what="a KITTI 16-bit disparity map", data=data,
+                         scratch=scratch)
 
 
 def write_png16(path: str | os.PathLike[str], values: np.ndarray) -> None:
@@ -54,6 +60,21 @@ def decode_kitti_disparity(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     disparity = values.astype(np.float32)
     disparity *= np.float32(1 / 256)  # exact: power of two
     return disparity, values > 0
+
+
+def decode_kitti_prediction(values: np.ndarray) -> np.ndarray:
+    """A predicted disparity map from stored uint16 values: ``value / 256`` as float32, ``+inf`` where the
+    method gave no estimate (value 0), which every invalid-prediction rule of the metric engine treats as
+    invalid. The same numbers as :func:`decode_kitti_disparity` with its invalid pixels set to ``+inf``,
+    without the mask.
+    """
+    values = np.asarray(values)
+    if values.dtype != np.uint16:
+        raise ValueError(f"decode_kitti_prediction: expected uint16 values, got {values.dtype}")
+    disparity = values.astype(np.float32)
+    disparity *= np.float32(1 / 256)  # exact: power of two
+    np.copyto(disparity, np.float32(np.inf), where=values == 0)
+    return disparity
 
 
 def encode_kitti_disparity(disparity: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
@@ -85,7 +106,13 @@ def encode_kitti_disparity(disparity: np.ndarray, valid: np.ndarray | None = Non
 
 def read_kitti_disparity(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
     """Read a KITTI disparity PNG: float32 ``(H, W)`` disparity and bool ``(H, W)`` valid mask."""
-    return decode_kitti_disparity(read_png16(path))
+    return decode_kitti_disparity(read_png16(path, scratch=True))
+
+
+def read_kitti_valid(path: str | os.PathLike[str]) -> np.ndarray:
+    """Only the valid mask of a KITTI disparity PNG (``value > 0``, as :func:`read_kitti_disparity` gives it),
+    for a map whose disparities are not used (``disp_noc``: its region)."""
+    return read_png16(path, scratch=True) > 0
 
 
 def write_kitti_disparity(path: str | os.PathLike[str], disparity: np.ndarray, valid: np.ndarray | None = None) -> None:

@@ -14,11 +14,17 @@ per-dataset names are the dataset descriptor's ``predictions`` (:mod:`ggev_eval.
 
 Values: PFM and ``.npy`` as stored (``inf``/NaN kept); a KITTI PNG's invalid pixels (stored 0) become
 ``+inf``, which every invalid-prediction rule of the metric engine treats as invalid.
+
+Each prediction file is read once: :meth:`FolderMethod.predict` decodes the bytes it read (a PNG or
+``.npy`` from memory) and keeps their sha256 for the :meth:`~FolderMethod.method_inputs` call that keys
+the sample on them, and the path resolved for the sample's stat key is the one read.
 """
 
 from __future__ import annotations
 
+import io
 import os
+import threading
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -32,26 +38,28 @@ from ggev_eval.methods.options import Option
 __all__ = ["FolderMethod", "PredictionNotFoundError", "read_prediction", "candidate_paths"]
 
 
-def read_prediction(path: str | os.PathLike[str]) -> np.ndarray:
+def read_prediction(path: str | os.PathLike[str], data: bytes | None = None) -> np.ndarray:
     """A disparity map from a ``.pfm``, KITTI 16-bit ``.png`` or ``.npy`` file, as float32 (H, W).
+
+    ``data``: the file's bytes when the caller has read them already; a PNG or ``.npy`` is then decoded from
+    memory (a PFM is still memory-mapped from ``path``).
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
         DisparityFormatError: not a single-channel disparity map in one of those formats.
     """
-    from ggev_eval.io import DisparityFormatError, read_kitti_disparity, read_pfm, require_file  # io imports cv2
+    from ggev_eval.io import (  # io imports cv2
+        DisparityFormatError, decode_kitti_prediction, read_pfm, read_png16, require_file)
 
-    path = require_file(path)
+    path = require_file(path) if data is None else Path(path)
     suffix = path.suffix.lower()
     if suffix == ".pfm":
         return read_pfm(path, channels=1)
     if suffix == ".png":
-        disparity, valid = read_kitti_disparity(path)
-        disparity[~valid] = np.inf
-        return disparity
+        return decode_kitti_prediction(read_png16(path, data, scratch=True))
     if suffix == ".npy":
         try:
-            array = np.load(path, allow_pickle=False)
+            array = np.load(path if data is None else io.BytesIO(data), allow_pickle=False)
         except Exception as error:  # numpy raises ValueError/OSError/EOFError variously
             raise DisparityFormatError(path, f"not a readable .npy array ({error})") from None
         squeezed = np.squeeze(array)
@@ -131,12 +139,45 @@ class FolderMethod:
         Option("check_shape", "bool", True, "compare each prediction's size with its sample's image size"),
     )
 
+    #: How many samples' resolved paths and read identities are remembered (see :meth:`_remember`).
+    _MEMORY = 8192
+
     def __init__(self, pred_dir: str | os.PathLike[str], *, algo: str | None = None, check_shape: bool = True) -> None:
         self.pred_dir = Path(pred_dir).expanduser()
         if not self.pred_dir.is_dir():
             raise FileNotFoundError(2, "--pred-dir is not a directory", str(self.pred_dir))
         self.algo = algo
         self.check_shape = bool(check_shape)
+        self._start_memory()
+
+    def _start_memory(self) -> None:
+        self._lock = threading.Lock()
+        self._paths: dict[int, tuple[Sample, Path]] = {}  # resolved for the stat key, read by predict
+        self._reads: dict[int, tuple[Sample, dict[str, Any]]] = {}  # identity of the bytes predict decoded
+
+    def __getstate__(self) -> dict[str, Any]:  # picklable (process pools): the memory stays behind
+        return {key: value for key, value in self.__dict__.items() if key not in ("_lock", "_paths", "_reads")}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._start_memory()
+
+    def _remember(self, memory: dict[int, tuple[Sample, Any]], sample: Sample, value: Any) -> None:
+        """Keep ``value`` for ``sample`` (the object itself, held so its ``id`` stays unique), oldest out first."""
+        with self._lock:
+            memory.pop(id(sample), None)
+            memory[id(sample)] = (sample, value)
+            while len(memory) > self._MEMORY:
+                del memory[next(iter(memory))]
+
+    def _recall(self, memory: dict[int, tuple[Sample, Any]], sample: Sample) -> Any:
+        """What :meth:`_remember` kept for this very ``sample`` object (then forgotten), or ``None``."""
+        with self._lock:
+            kept = memory.get(id(sample))
+            if kept is None or kept[0] is not sample:
+                return None
+            del memory[id(sample)]
+            return kept[1]
 
     def resolve(self, sample: Sample) -> Path:
         """The prediction file for ``sample``.
@@ -160,9 +201,17 @@ class FolderMethod:
             f"tried:\n  {shown}")
 
     def predict(self, sample: Sample, left: np.ndarray | None = None, right: np.ndarray | None = None) -> np.ndarray:
-        """The stored disparity for ``sample``, float32 (H, W); the images are ignored."""
-        path = self.resolve(sample)
-        disparity = read_prediction(path)
+        """The stored disparity for ``sample``, float32 (H, W); the images are ignored.
+
+        The file is read once; the identity of those bytes (with their sha256) is what the next
+        ``method_inputs(sample, content=True)`` returns.
+        """
+        from ggev_eval.io.identity import read_identified
+
+        path = self._recall(self._paths, sample) or self.resolve(sample)
+        data, identity = read_identified(path)
+        disparity = read_prediction(path, data)
+        self._remember(self._reads, sample, identity)
         if self.check_shape and "width" in sample.meta and "height" in sample.meta:
             expected = (int(sample.meta["height"]), int(sample.meta["width"]))
             if disparity.shape != expected:
@@ -174,10 +223,21 @@ class FolderMethod:
         return disparity
 
     def method_inputs(self, sample: Sample, *, content: bool = False) -> dict[str, dict[str, Any]]:
-        """The prediction file's identity (``content``: with its sha256): the cache keys the sample on it."""
+        """The prediction file's identity (``content``: with its sha256): the cache keys the sample on it.
+
+        With ``content``, right after :meth:`predict` read the file: the identity of the bytes it decoded
+        (no second read); otherwise the file is resolved (and, with ``content``, read) here, and the path
+        is kept for the next :meth:`predict` of this sample.
+        """
         from ggev_eval.io.identity import file_identity
 
-        return {"prediction": file_identity(self.resolve(sample), content=content)}
+        if content:
+            read = self._recall(self._reads, sample)
+            if read is not None:
+                return {"prediction": read}
+        path = self.resolve(sample)
+        self._remember(self._paths, sample, path)
+        return {"prediction": file_identity(path, content=content)}
 
     def provenance(self) -> Mapping[str, Any]:
         """The folder and ``algo``.
