@@ -1,5 +1,6 @@
-"""PNG decoders on KITTI-sized frames: OpenCV (what ``ggev_eval.io`` uses), Pillow, and libspng / libpng+zlib-ng
-from PyPI (``pyspng``, ``imagecodecs``) when installed.
+"""PNG decoders on KITTI-sized frames: OpenCV, ``ggev_eval.io``'s readers (its fast greyscale decoder,
+``ggev_eval.io.pngdecode``, with OpenCV for the files it declines), Pillow, and libspng / libpng+zlib-ng from PyPI
+(``pyspng``, ``imagecodecs``) when installed.
 
 Speed: the median over ``--rounds`` of the per-file CPU time of decoding every ``disp_occ_0`` (16-bit), ``obj_map``
 (8-bit) and prediction (16-bit) PNG of the frames (``kitti_frames.py OUT N``), from bytes already in memory, on
@@ -35,6 +36,7 @@ from typing import Callable
 import cv2
 import numpy as np
 
+from ggev_eval.io.pngdecode import INFLATE, decode_gray
 from scoring_speed import frame_arguments, frames_folder  # the same frame options (this folder is on sys.path)
 
 Decoder = Callable[[bytes], np.ndarray]
@@ -42,9 +44,14 @@ Decoder = Callable[[bytes], np.ndarray]
 
 def decoders() -> dict[str, Decoder]:
     """Every decoder importable here, by name."""
-    found: dict[str, Decoder] = {
-        "opencv": lambda data: cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED),
-    }
+    def opencv(data: bytes) -> np.ndarray:
+        return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+
+    def readers(data: bytes) -> np.ndarray:  # what ggev_eval.io._png.decode_png does
+        image = decode_gray(data)
+        return opencv(data) if image is None else image
+
+    found: dict[str, Decoder] = {"opencv": opencv, f"ggev_eval.io ({INFLATE})": readers}
     try:
         from PIL import Image
 
@@ -161,6 +168,9 @@ def main() -> int:
             gain = speed["opencv"] / speed[name]
             if gain == gain and gain >= args.win and (best is None or gain > best[1]):
                 best = (name, gain)
+        taken = {name: sum(decode_gray(data) is not None for data in blobs) for name, blobs in sets.items()}
+        print("files the fast greyscale decoder takes (the rest go to OpenCV): "
+              + ", ".join(f"{name} {count}/{len(sets[name])}" for name, count in taken.items()))
         print(f"flavours the readers accept: {', '.join(accepted)}")
         if best is None:
             print(f"verdict: keep OpenCV (no decoder identical on {', '.join(accepted)} and >= {args.win:g}x faster on "

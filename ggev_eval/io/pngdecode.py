@@ -13,7 +13,7 @@ Where the time goes (1242x375 16-bit frame, one thread): inflating the IDAT stre
 uses ISA-L (``python-isal``) when installed, about 1.5-1.9x faster than zlib here, zlib otherwise. Sub
 rows are undone by a mod-256 prefix sum: the pixel rows are transposed (OpenCV, 2-byte pixels as one
 ``uint16``) so each output column is one contiguous lane of bytes, then a blocked scan adds whole slabs
-(about 3 sqrt(W) numpy calls in all, no per-pixel loop) and the result is transposed back. Up rows are the
+(about 2 sqrt(W) numpy calls in all, no per-pixel loop) and the result is transposed back. Up rows are the
 same prefix sum down the rows, per run of consecutive Up rows.
 """
 
@@ -39,6 +39,7 @@ INFLATE = "isal" if _inflate_module is not zlib else "zlib"
 
 _SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _HEAD = struct.Struct(">I4s")
+_U32 = struct.Struct(">I")
 #: Informational chunks libpng reads without changing the samples (checked against OpenCV in the tests);
 #: any other chunk besides IHDR/IDAT/IEND sends the file to OpenCV.
 _SKIPPED = frozenset({b"tEXt", b"zTXt", b"iTXt", b"tIME", b"pHYs"})
@@ -46,6 +47,7 @@ _SKIPPED = frozenset({b"tEXt", b"zTXt", b"iTXt", b"tIME", b"pHYs"})
 _MAX_SIDE = 1 << 20
 _MAX_PIXELS = 1 << 27
 _crc32 = getattr(_inflate_module, "crc32", zlib.crc32)
+_IHDR_CRC, _IDAT_CRC = _crc32(b"IHDR"), _crc32(b"IDAT")  # a chunk's CRC covers its type, then its body
 _THREAD = threading.local()  # per-thread scratch buffers (see _scratch)
 
 
@@ -90,7 +92,7 @@ def _layout(data: bytes) -> tuple[int, int, int, list[memoryview]] | None:
     if size < 8 + 25 + 12 or data[:8] != _SIGNATURE:
         return None
     length, kind = _HEAD.unpack_from(data, 8)
-    if kind != b"IHDR" or length != 13 or _crc32(data[16:29], _crc32(b"IHDR")) != _u32(data, 29):
+    if kind != b"IHDR" or length != 13 or _crc32(data[16:29], _IHDR_CRC) != _U32.unpack_from(data, 29)[0]:
         return None
     width, height, depth, colour, compression, filtering, interlace = struct.unpack_from(">IIBBBBB", data, 16)
     if (colour != 0 or depth not in (8, 16) or compression or filtering or interlace
@@ -109,7 +111,7 @@ def _layout(data: bytes) -> tuple[int, int, int, list[memoryview]] | None:
         if end + 4 > size:
             return None
         if kind == b"IDAT":
-            if state == 2 or _crc32(view[body:end], _crc32(b"IDAT")) != _u32(data, end):
+            if state == 2 or _crc32(view[body:end], _IDAT_CRC) != _U32.unpack_from(data, end)[0]:
                 return None  # IDAT after another chunk ended them, or damaged
             parts.append(view[body:end])
             state = 1
@@ -125,10 +127,6 @@ def _layout(data: bytes) -> tuple[int, int, int, list[memoryview]] | None:
     return width, height, depth, parts
 
 
-def _u32(data: bytes, offset: int) -> int:
-    return int.from_bytes(data[offset:offset + 4], "big")
-
-
 def _inflate(parts: list[memoryview], expected: int) -> np.ndarray | None:
     """The zlib stream made of the IDAT ``parts``, inflated; ``None`` unless it is intact and holds exactly
     ``expected`` bytes and nothing after its end. (Inflating piecewise into scratch memory measured
@@ -136,10 +134,10 @@ def _inflate(parts: list[memoryview], expected: int) -> np.ndarray | None:
     if len(parts) == 1:
         stream = parts[0]
     else:  # joined in this thread's scratch memory
-        stream = _scratch("stream", sum(len(part) for part in parts))
+        stream = memoryview(_scratch("stream", sum(len(part) for part in parts)))
         offset = 0
         for part in parts:
-            stream[offset:offset + len(part)] = np.frombuffer(part, np.uint8)
+            stream[offset:offset + len(part)] = part
             offset += len(part)
     inflater = _inflate_module.decompressobj()
     try:
@@ -182,21 +180,32 @@ def _unfilter(pixels: np.ndarray, kinds: np.ndarray, bpp: int) -> None:
 def _undo_sub(pixels: np.ndarray, bpp: int) -> None:
     """Undo Sub filtering of every row of C-contiguous (n, stride) ``pixels`` in place (``bpp`` 1 or 2)."""
     lanes = pixels.view(np.uint16 if bpp == 2 else np.uint8)  # one element per pixel
-    # (width, n): pixel x of every row is one contiguous slab
-    columns = _scratch("columns", pixels.size).view(lanes.dtype).reshape(lanes.shape[::-1])
-    cv2.transpose(lanes, columns)
-    _prefix_rows(columns.view(np.uint8))
+    count, width = lanes.shape
+    size = _group_size(width)
+    # (width, n): pixel x of every row is one contiguous slab; rows past ``width`` pad the scan to whole
+    # groups (whatever they hold only flows into later padding rows)
+    padded = -(-width // size) * size
+    scan = _scratch("columns", padded * count * bpp).view(lanes.dtype).reshape(padded, count)
+    columns = scan[:width]
+    cv2.transpose(lanes, columns)  # OpenCV writes into a destination of the right size and type
+    _prefix_rows(scan.view(np.uint8), size)
     cv2.transpose(columns, lanes)
 
 
-def _prefix_rows(block: np.ndarray) -> None:
+def _group_size(count: int) -> int:
+    """``ceil(sqrt(count))``: the group size of the blocked scan (fewest slab additions)."""
+    return math.isqrt(count - 1) + 1 if count > 1 else 1
+
+
+def _prefix_rows(block: np.ndarray, size: int | None = None) -> None:
     """In place, ``block[i] = block[0] + ... + block[i]`` (mod 256) for a C-contiguous (N, L) ``uint8`` array.
 
-    A blocked scan: the rows are grouped into ``b`` groups of ``s ~ sqrt(N)``; scan inside every group at
-    once (``s - 1`` slab additions), scan the groups' last rows, add each group's offset, then the tail.
+    A blocked scan: the rows are grouped into ``b`` groups of ``size`` (default ``ceil(sqrt(N))``); scan
+    inside every group at once (``size - 1`` slab additions), scan the groups' last rows (``b - 1``), add each
+    group's offset (one), then the rows after the last whole group one by one.
     """
     count = block.shape[0]
-    size = max(1, math.isqrt(count))
+    size = size or _group_size(count)
     groups = count // size
     if groups < 2 or size < 2:
         for i in range(1, count):
