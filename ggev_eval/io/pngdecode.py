@@ -72,16 +72,17 @@ def decode_gray(data: bytes, *, scratch: bool = False) -> np.ndarray | None:
     kinds = rows[:, 0]
     if int(kinds.max()) > 2:
         return None  # Average/Paeth: sequential per pixel; > 4: invalid (OpenCV reports it)
-    # The one copy that drops the filter bytes also makes the 16-bit samples native order: filtering
-    # works on each byte of a pixel on its own, so the bytes may be swapped before it is undone.
-    stored = rows[:, 1:].view(">u2") if depth == 16 else rows[:, 1:]
-    dtype = np.uint16 if depth == 16 else np.uint8
-    if scratch:
-        pixels = _scratch("pixels", height * stride).view(dtype).reshape(height, width)
-        np.copyto(pixels, stored)
-    else:
-        pixels = stored.astype(dtype)
-    _unfilter(pixels.view(np.uint8).reshape(height, stride), kinds, depth // 8)
+    # One copy drops the filter bytes (rows are 1 + stride long: unaligned for 16-bit samples); the
+    # filters are undone there, then the 16-bit samples are byte-swapped from aligned memory
+    work = _scratch("work", height * stride).reshape(height, stride)
+    np.copyto(work, rows[:, 1:])
+    _unfilter(work, kinds, depth // 8)
+    if depth == 8:
+        return work if scratch else work.copy()
+    if not scratch:
+        return work.view(">u2").astype(np.uint16)
+    pixels = _scratch("pixels", height * stride).view(np.uint16).reshape(height, width)
+    np.copyto(pixels, work.view(">u2"))
     return pixels
 
 
