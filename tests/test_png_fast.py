@@ -259,3 +259,18 @@ def test_folder_reads_each_prediction_once(tmp_path, monkeypatch):
     assert method._recall(method._reads, other) is None
     copy = pickle.loads(pickle.dumps(method))
     _same(copy.predict(sample), prediction)
+
+
+def test_threads_have_their_own_scratch():
+    """The runner decodes in several threads: scratch memory (what ``scratch`` results view) is per thread."""
+    import threading
+
+    data = png(_image((8, 9), np.uint16), filters=1)
+    here = pngdecode.decode_gray(data, scratch=True)
+    assert np.shares_memory(here, pngdecode.decode_gray(data, scratch=True))  # reused within a thread
+    seen = []
+    worker = threading.Thread(target=lambda: seen.append(pngdecode.decode_gray(data, scratch=True)))
+    worker.start()
+    worker.join()
+    _same(seen[0], here)
+    assert not np.shares_memory(seen[0], here)
