@@ -36,11 +36,10 @@ def _opencv(data: bytes) -> np.ndarray | None:
     return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
 
 
-def _read(data: bytes, scratch: bool = False) -> np.ndarray:
+def _read(data: bytes) -> np.ndarray:
     """What the readers decode: the fast path when it takes the file, OpenCV otherwise."""
     path = Path("x.png")
-    return decode_png(path, data, png_info(path, data, io.DisparityFormatError), io.DisparityFormatError,
-                      scratch=scratch)
+    return decode_png(path, data, png_info(path, data, io.DisparityFormatError), io.DisparityFormatError)
 
 
 def _same(got: np.ndarray, want: np.ndarray) -> None:
@@ -60,7 +59,7 @@ def test_fast_path_equals_opencv(dtype, shape, filters):
         assert fast is not None, "None/Sub/Up rows of a plain greyscale file take the fast path"
         _same(fast, _opencv(data))
         _same(fast, image)
-        _same(_read(data, scratch=True), image)
+        _same(_read(data), image)
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
@@ -198,7 +197,7 @@ def test_flavours_the_readers_refuse_stay_refused(tmp_path):
 
 
 def test_readers_results_are_their_own(tmp_path):
-    """Readers decode into scratch memory and convert at once: a later read never changes an earlier result."""
+    """A later read never changes an earlier result (no decoder buffer is shared between calls)."""
     first, second = _image((10, 14), np.uint16), _image((10, 14), np.uint16)
     io.write_png16(tmp_path / "a.png", first)
     io.write_png16(tmp_path / "b.png", second)
@@ -260,17 +259,3 @@ def test_folder_reads_each_prediction_once(tmp_path, monkeypatch):
     copy = pickle.loads(pickle.dumps(method))
     _same(copy.predict(sample), prediction)
 
-
-def test_threads_have_their_own_scratch():
-    """The runner decodes in several threads: scratch memory (what ``scratch`` results view) is per thread."""
-    import threading
-
-    data = png(_image((8, 9), np.uint16), filters=1)
-    here = pngdecode.decode_gray(data, scratch=True)
-    assert np.shares_memory(here, pngdecode.decode_gray(data, scratch=True))  # reused within a thread
-    seen = []
-    worker = threading.Thread(target=lambda: seen.append(pngdecode.decode_gray(data, scratch=True)))
-    worker.start()
-    worker.join()
-    _same(seen[0], here)
-    assert not np.shares_memory(seen[0], here)

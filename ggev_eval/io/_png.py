@@ -66,15 +66,13 @@ def read_png_bytes(path: str | os.PathLike[str]) -> tuple[Path, bytes]:
     return path, path.read_bytes()
 
 
-def decode_png(path: Path, data: bytes, info: PngInfo, error: type[FileFormatError], *,
-               scratch: bool = False) -> np.ndarray:
+def decode_png(path: Path, data: bytes, info: PngInfo, error: type[FileFormatError]) -> np.ndarray:
     """Decode as OpenCV's ``IMREAD_UNCHANGED`` does (no colour conversion, no EXIF rotation); check the shape.
 
     :func:`~.pngdecode.decode_gray` returns the same array for the greyscale files it handles; anything it
-    declines (or a damaged file) is decoded by OpenCV, so arrays and errors are OpenCV's. ``scratch``: the
-    result may be this thread's scratch memory (see :func:`~.pngdecode.decode_gray`): use it at once.
+    declines (or a damaged file) is decoded by OpenCV, so arrays and errors are OpenCV's.
     """
-    image = decode_gray(data, scratch=scratch)
+    image = decode_gray(data)
     if image is None:
         image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
@@ -86,11 +84,11 @@ def decode_png(path: Path, data: bytes, info: PngInfo, error: type[FileFormatErr
 
 
 def read_gray_png(path: str | os.PathLike[str], error: type[FileFormatError], *, depths: tuple[int, ...],
-                  what: str, data: bytes | None = None, scratch: bool = False) -> np.ndarray:
+                  what: str, data: bytes | None = None) -> np.ndarray:
     """Read a single-channel PNG whose bit depth is in ``depths``; anything else raises ``error``.
 
     ``data``: the file's bytes when the caller has read them already (decoded from memory; ``path`` then
-    only names the file in errors). ``scratch``: as for :func:`decode_png`.
+    only names the file in errors).
     """
     if data is None:
         path, data = read_png_bytes(path)
@@ -100,7 +98,7 @@ def read_gray_png(path: str | os.PathLike[str], error: type[FileFormatError], *,
     if info.colour_type != 0 or info.bit_depth not in depths:
         wanted = " or ".join(f"{d}-bit" for d in depths)
         raise error(path, f"{info.description}, expected a {wanted} single-channel (grayscale) PNG for {what}")
-    image = decode_png(path, data, info, error, scratch=scratch)
+    image = decode_png(path, data, info, error)
     if image.ndim != 2:
         raise error(path, f"decoded to {image.shape[2]} channels, expected 1 for {what}")
     return image

@@ -81,7 +81,7 @@ def nocc_regions(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def read_obj_map(path: str | os.PathLike[str]) -> np.ndarray:
     """Read a KITTI 2015 ``obj_map`` PNG (8- or 16-bit gray ids) as a bool foreground mask (id > 0)."""
-    return read_gray_png(path, MaskFormatError, depths=(8, 16), what="a KITTI object map", scratch=True) > 0
+    return read_gray_png(path, MaskFormatError, depths=(8, 16), what="a KITTI object map") > 0
 
 
 def write_obj_map(path: str | os.PathLike[str], object_ids: np.ndarray) -> None:
@@ -98,7 +98,7 @@ def write_obj_map(path: str | os.PathLike[str], object_ids: np.ndarray) -> None:
 def read_reflective_mask(path: str | os.PathLike[str]) -> np.ndarray:
     """Read a KITTI 2012 ``disp_refl_*`` 16-bit disparity map as a bool mask of its valid pixels."""
     values = read_gray_png(path, MaskFormatError, depths=(16,),
-                           what="a KITTI 2012 reflective-region map (16-bit disparity)", scratch=True)
+                           what="a KITTI 2012 reflective-region map (16-bit disparity)")
     return values > 0  # the devkit's valid rule: stored value != 0
 
 

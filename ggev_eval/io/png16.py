@@ -26,19 +26,15 @@ __all__ = [
 ]
 
 
-def read_png16(path: str | os.PathLike[str], data: bytes | None = None, *, scratch: bool = False) -> np.ndarray:
+def read_png16(path: str | os.PathLike[str], data: bytes | None = None) -> np.ndarray:
     """Read a 16-bit single-channel PNG as ``(H, W)`` uint16 (from ``data``, its bytes, when already read).
-
-    ``scratch``: the array may be this thread's scratch memory, valid until its next such read (for a
-    caller that converts it at once; :func:`ggev_eval.io.pngdecode.decode_gray`).
 
     Raises:
         FileNotFoundError: ``path`` does not exist.
         DisparityFormatError: not a PNG, not 16-bit, or not single-channel (an 8-bit or RGB file is
             never silently rescaled: it is the wrong file).
     """
-    return read_gray_png(path, DisparityFormatError, depths=(16,), what="a KITTI 16-bit disparity map", data=data,
-                         scratch=scratch)
+    return read_gray_png(path, DisparityFormatError, depths=(16,), what="a KITTI 16-bit disparity map", data=data)
 
 
 def write_png16(path: str | os.PathLike[str], values: np.ndarray) -> None:
@@ -106,13 +102,13 @@ def encode_kitti_disparity(disparity: np.ndarray, valid: np.ndarray | None = Non
 
 def read_kitti_disparity(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
     """Read a KITTI disparity PNG: float32 ``(H, W)`` disparity and bool ``(H, W)`` valid mask."""
-    return decode_kitti_disparity(read_png16(path, scratch=True))
+    return decode_kitti_disparity(read_png16(path))
 
 
 def read_kitti_valid(path: str | os.PathLike[str]) -> np.ndarray:
     """Only the valid mask of a KITTI disparity PNG (``value > 0``, as :func:`read_kitti_disparity` gives it),
     for a map whose disparities are not used (``disp_noc``: its region)."""
-    return read_png16(path, scratch=True) > 0
+    return read_png16(path) > 0
 
 
 def write_kitti_disparity(path: str | os.PathLike[str], disparity: np.ndarray, valid: np.ndarray | None = None) -> None:

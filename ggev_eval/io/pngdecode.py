@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import struct
-import threading
 import zlib
 
 import cv2
@@ -48,18 +47,12 @@ _MAX_SIDE = 1 << 20
 _MAX_PIXELS = 1 << 27
 _crc32 = getattr(_inflate_module, "crc32", zlib.crc32)
 _IHDR_CRC, _IDAT_CRC = _crc32(b"IHDR"), _crc32(b"IDAT")  # a chunk's CRC covers its type, then its body
-_THREAD = threading.local()  # per-thread scratch buffers (see _scratch)
 
 
-def decode_gray(data: bytes, *, scratch: bool = False) -> np.ndarray | None:
+def decode_gray(data: bytes) -> np.ndarray | None:
     """The samples of the greyscale PNG ``data`` as ``cv2.imdecode(..., IMREAD_UNCHANGED)`` gives them
     ((H, W) ``uint8`` or native-order ``uint16``), or ``None`` when the file is outside what this decoder
-    handles (see the module docstring); it never raises for a malformed file.
-
-    ``scratch``: return a view of this thread's scratch memory instead of a new array, valid until the
-    thread's next ``scratch`` decode (for a caller that turns the samples into something else at once:
-    a large fresh array costs a page fault per 4 KiB on first touch, here about as much as the work).
-    """
+    handles (see the module docstring); it never raises for a malformed file."""
     layout = _layout(data)
     if layout is None:
         return None
@@ -73,17 +66,11 @@ def decode_gray(data: bytes, *, scratch: bool = False) -> np.ndarray | None:
     if int(kinds.max()) > 2:
         return None  # Average/Paeth: sequential per pixel; > 4: invalid (OpenCV reports it)
     # One copy drops the filter bytes (rows are 1 + stride long: unaligned for 16-bit samples); the
-    # filters are undone there, then the 16-bit samples are byte-swapped from aligned memory
-    work = _scratch("work", height * stride).reshape(height, stride)
-    np.copyto(work, rows[:, 1:])
-    _unfilter(work, kinds, depth // 8)
-    if depth == 8:
-        return work if scratch else work.copy()
-    if not scratch:
-        return work.view(">u2").astype(np.uint16)
-    pixels = _scratch("pixels", height * stride).view(np.uint16).reshape(height, width)
-    np.copyto(pixels, work.view(">u2"))
-    return pixels
+    # filters are undone there, then the 16-bit samples are byte-swapped from aligned memory (a swap
+    # from the unaligned rows measured 6x slower)
+    pixels = rows[:, 1:].copy()
+    _unfilter(pixels, kinds, depth // 8)
+    return pixels if depth == 8 else pixels.view(">u2").astype(np.uint16)
 
 
 def _layout(data: bytes) -> tuple[int, int, int, list[memoryview]] | None:
@@ -130,34 +117,15 @@ def _layout(data: bytes) -> tuple[int, int, int, list[memoryview]] | None:
 
 def _inflate(parts: list[memoryview], expected: int) -> np.ndarray | None:
     """The zlib stream made of the IDAT ``parts``, inflated; ``None`` unless it is intact and holds exactly
-    ``expected`` bytes and nothing after its end. (Inflating piecewise into scratch memory measured
-    slower than one call.)"""
-    if len(parts) == 1:
-        stream = parts[0]
-    else:  # joined in this thread's scratch memory
-        stream = memoryview(_scratch("stream", sum(len(part) for part in parts)))
-        offset = 0
-        for part in parts:
-            stream[offset:offset + len(part)] = part
-            offset += len(part)
+    ``expected`` bytes and nothing after its end."""
     inflater = _inflate_module.decompressobj()
     try:
-        raw = inflater.decompress(stream, expected + 1)
+        raw = inflater.decompress(parts[0] if len(parts) == 1 else b"".join(parts), expected + 1)
     except _inflate_module.error:  # a damaged stream (bad data, adler32): OpenCV reports it
         return None
     if len(raw) != expected or not inflater.eof or inflater.unused_data or inflater.unconsumed_tail:
         return None  # too little/too much image data or a stream that does not end: libpng's call
     return np.frombuffer(raw, np.uint8)
-
-
-def _scratch(name: str, size: int) -> np.ndarray:
-    """``size`` bytes of this thread's reusable scratch memory ``name``: a large fresh array costs a page
-    fault per 4 KiB on first touch, more than the work done on it here."""
-    buffers = _THREAD.__dict__
-    buffer = buffers.get(name)
-    if buffer is None or buffer.size < size:
-        buffer = buffers[name] = np.empty(size, np.uint8)
-    return buffer[:size]
 
 
 def _unfilter(pixels: np.ndarray, kinds: np.ndarray, bpp: int) -> None:
@@ -186,7 +154,7 @@ def _undo_sub(pixels: np.ndarray, bpp: int) -> None:
     # (width, n): pixel x of every row is one contiguous slab; rows past ``width`` pad the scan to whole
     # groups (whatever they hold only flows into later padding rows)
     padded = -(-width // size) * size
-    scan = _scratch("columns", padded * count * bpp).view(lanes.dtype).reshape(padded, count)
+    scan = np.empty((padded, count), lanes.dtype)
     columns = scan[:width]
     cv2.transpose(lanes, columns)  # OpenCV writes into a destination of the right size and type
     _prefix_rows(scan.view(np.uint8), size)

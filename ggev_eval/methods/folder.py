@@ -56,7 +56,7 @@ def read_prediction(path: str | os.PathLike[str], data: bytes | None = None) -> 
     if suffix == ".pfm":
         return read_pfm(path, channels=1)
     if suffix == ".png":
-        return decode_kitti_prediction(read_png16(path, data, scratch=True))
+        return decode_kitti_prediction(read_png16(path, data))
     if suffix == ".npy":
         try:
             array = np.load(path if data is None else io.BytesIO(data), allow_pickle=False)
