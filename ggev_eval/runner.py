@@ -10,8 +10,11 @@ through three overlapping stages, in the manner of detectron2's ``inference_on_d
   the prediction and the statistics into the run's :class:`~ggev_eval.store.PredictionStore`.
 
 A method without images (``folder``: its predictions are files) has nothing for the calling thread to
-feed, so each worker of one pool (sized to the usable cores) reads, scores and caches whole samples: every
-core stays busy from the first sample to the last, with no hand-off between stages and no serial tail. With
+feed, so each worker of one pool (sized to the usable cores) keys, reads, scores and caches whole samples:
+every core stays busy from the first sample to the last, with no hand-off between stages and no serial tail.
+The workers are forked processes (:mod:`ggev_eval.workers`: scoring is many short numpy calls and some Python,
+which threads would run in turns on the GIL) where the platform forks and no torch is in the process, threads
+otherwise (``RunOptions.pool``); each sends back its statistics and counters, and the results are identical. With
 the ground-truth cache (:mod:`ggev_eval.gtcache`) a KITTI sample's ground truth is decoded once per machine.
 
 Times are reported separately (data = time the compute thread waited for inputs, compute = time inside
@@ -58,6 +61,7 @@ from ggev_eval.protocol import BenchmarkConfig, ProtocolConfig
 from ggev_eval.provenance import run_provenance, utc_now
 from ggev_eval.results import BenchmarkResult, RunResult, write_results
 from ggev_eval.store import DAMAGED, PredictionStore, check_out_dir
+from ggev_eval.workers import ForkedWorkers, fork_available
 
 __all__ = [
     "RunOptions",
@@ -248,6 +252,9 @@ class RunOptions:
             default so a library run's ``per_image.csv`` is byte-identical across runs and resumes.
         gt_cache: Keep decoded ground truth under ``$GGEV_CACHE`` (:mod:`ggev_eval.gtcache`) for the
             readers that declare it (KITTI); ``False`` decodes every file every time (``--no-gt-cache``).
+        pool: Where an image-free method's whole samples run (:data:`POOLS`): ``"auto"`` forks ``scorers``
+            worker processes where that is safe (no torch in the process, a platform that forks), else
+            threads; ``"processes"`` / ``"threads"`` choose (the results are identical either way).
     """
 
     data_root: Any = None
@@ -263,6 +270,7 @@ class RunOptions:
     argv: list[str] | None = None
     model_time: bool = False
     gt_cache: bool = True
+    pool: str = "auto"
 
 
 def usable_cores() -> int:
@@ -339,6 +347,31 @@ class _Times:
         with self.lock:
             self.recomputed[reason] = self.recomputed.get(reason, 0) + 1
 
+    def snapshot(self) -> dict[str, Any]:
+        """The counters now (a worker process sends back what one sample added: :meth:`since`)."""
+        with self.lock:
+            values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "lock"}
+            values["recomputed"] = dict(self.recomputed)
+            return values
+
+    def since(self, before: Mapping[str, Any]) -> dict[str, Any]:
+        """What the counters gained since ``before`` (a :meth:`snapshot`)."""
+        now = self.snapshot()
+        delta = {name: now[name] - before[name] for name in now if name != "recomputed"}
+        delta["recomputed"] = {k: n - before["recomputed"].get(k, 0) for k, n in now["recomputed"].items()
+                               if n != before["recomputed"].get(k, 0)}
+        return delta
+
+    def add(self, delta: Mapping[str, Any]) -> None:
+        """Add a worker's :meth:`since` to these counters."""
+        with self.lock:
+            for name, value in delta.items():
+                if name == "recomputed":
+                    for reason, n in value.items():
+                        self.recomputed[reason] = self.recomputed.get(reason, 0) + n
+                else:
+                    setattr(self, name, getattr(self, name) + value)
+
     def to_dict(self, wall_s: float) -> dict[str, Any]:
         return {"wall_s": round(wall_s, 3), "data_wait_s": round(self.data_s, 3), "compute_s": round(self.compute_s, 3),
                 "eval_s": round(self.eval_s, 3), "load_s": round(self.load_s, 3), "samples_computed": self.computed,
@@ -405,7 +438,7 @@ def _check_prediction(method: Method, sample: Sample, prediction: Any) -> np.nda
 
 def run_entry(plan: EntryPlan, method: Method, store: PredictionStore, *, progress: Progress | None = None,
               score: ScoreFn = score_sample, consumer: ConsumerFn | None = None, loaders: int = 2,
-              scorers: int = 2, prefetch: int = 4, gt_cache: GroundTruthCache | None = None,
+              scorers: int = 2, prefetch: int = 4, gt_cache: GroundTruthCache | None = None, pool: str = "auto",
               ) -> dict[int | None, EntryOutcome]:
     """Predict, cache and score (or, with ``consumer``, hand over) every sample of one entry.
 
@@ -413,7 +446,7 @@ def run_entry(plan: EntryPlan, method: Method, store: PredictionStore, *, progre
     ranks exchange the per-image statistics: every rank returns the whole entry, in sample order.
     """
     local = functools.partial(_run_entry_local, method=method, store=store, progress=progress, score=score,
-                              loaders=loaders, scorers=scorers, prefetch=prefetch, gt_cache=gt_cache)
+                              loaders=loaders, scorers=scorers, prefetch=prefetch, gt_cache=gt_cache, pool=pool)
     if distributed.current() is None:
         return local(plan, consumer=consumer)
     return _run_sharded(plan, local, consumer)
@@ -460,7 +493,7 @@ def _run_sharded(plan: EntryPlan, local: Callable[..., dict[int | None, EntryOut
 
 def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore, progress: Progress | None,
                      score: ScoreFn, consumer: ConsumerFn | None, loaders: int, scorers: int, prefetch: int,
-                     gt_cache: GroundTruthCache | None) -> dict[int | None, EntryOutcome]:
+                     gt_cache: GroundTruthCache | None, pool: str = "auto") -> dict[int | None, EntryOutcome]:
     """:func:`run_entry` in this process over every sample of ``plan``.
 
     Scoring: cached statistics are reused; cached predictions without statistics are scored without
@@ -476,14 +509,19 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
     stats: dict[int | None, list[ImageStats | None]] = {n: [None] * len(samples) for n in counts}
     model_s: dict[int | None, list[float | None]] = {n: [None] * len(samples) for n in counts}
     pending: list[int] = []
-    keys: list[_Keys] = []
+    # A sample's keys cost a stat and a path resolution of each of its files: they are taken here only for the
+    # samples with cached statistics to check (a resume), the others' in the workers, in parallel.
+    keys: list[_Keys | None] = []
     entry_hash = entry.hash()
     reasons: dict[int, str] = {}  # why a sample with cached items is computed again
     for index, sample in enumerate(samples):
-        key = _keys(entry, entry_hash, sample, method, store.fingerprint)
-        keys.append(key)
+        key = None
         done = not format_only
         for n in counts if not format_only else ():
+            if not store.stats_path(entry.name, sample.id, n).is_file():
+                done = False
+                continue
+            key = key or _keys(entry, entry_hash, sample, method, store.fingerprint)
             record, problem = store.cached_stats(entry.name, sample.id, n, key.stats)
             if record is not None:
                 try:
@@ -495,6 +533,7 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
             done = False
             if problem is not None:
                 reasons.setdefault(index, problem)
+        keys.append(key)
         if done:
             times.cached += 1
         else:
@@ -502,7 +541,9 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
     for reason in reasons.values():
         times.recompute(reason)
 
-    task = (progress or Progress(enabled=False)).start(entry.name, len(samples), len(samples) - len(pending))
+    def start_progress() -> ProgressTask:
+        return (progress or Progress(enabled=False)).start(entry.name, len(samples), len(samples) - len(pending))
+
     consumer_lock = threading.Lock()
     gt_files = _gt_cache_files(entry.dataset) if gt_cache is not None and not format_only else ()
     gt_before = gt_cache.counts() if gt_files else None
@@ -510,10 +551,18 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
     def prediction_path(sample: Sample, n: int | None) -> Path:
         return store.prediction_path(entry.dataset, entry.split, entry.resolution, sample.id, n)
 
+    method_inputs = getattr(method, "method_inputs", None)
+    # An image-free method reads its own inputs to predict anyway: key a sample it computes on their content at once.
+    content_first = method_inputs is not None and not method.needs_images
+
     def load(index: int) -> _Loaded:
         t0 = time.perf_counter()
         sample = samples[index]
-        item = _Loaded(index, sample, keys=keys[index])
+        key = keys[index]
+        content = key is None and content_first
+        if key is None:
+            key = _keys(entry, entry_hash, sample, method, store.fingerprint, content=content)
+        item = _Loaded(index, sample, keys=key)
         problem = None
         for n in counts:
             if stats[n][index] is None:
@@ -532,7 +581,7 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
             t1 = time.perf_counter()
             item.computed = _predict(method, sample, None, None, item.wanted)
             item.compute_s = time.perf_counter() - t1
-        if item.wanted and getattr(method, "method_inputs", None) is not None:
+        if item.wanted and method_inputs is not None and not content:
             # the method's own files were just read: key the new items on their content too
             item.keys = _keys(entry, entry_hash, sample, method, store.fingerprint, content=True)
         return item
@@ -561,7 +610,6 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
             stats[n][item.index] = image_stats
         with times.lock:
             times.eval_s += time.perf_counter() - t0
-        task.advance()
 
     def collect(item: _Loaded, computed: dict[int | None, np.ndarray] | None) -> tuple[dict, set[int | None]]:
         """The predictions to score (cached and new) and which are new; counts the sample in ``times``."""
@@ -579,6 +627,10 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
         item.left = item.right = None  # free the images before scoring
         return predictions, fresh
 
+    def finish_and_advance(item: _Loaded, predictions: dict[int | None, np.ndarray], fresh: set[int | None]) -> None:
+        finish(item, predictions, fresh)
+        task.advance()
+
     if not method.needs_images:
         # Nothing runs on the calling thread (no device to feed): each worker reads, scores and caches whole
         # samples, so every core is busy from the first sample to the last with no hand-off between stages.
@@ -588,16 +640,49 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
                 times.load_s += item.load_s
             finish(item, *collect(item, item.computed))
 
-        pool = ThreadPoolExecutor(max_workers=max(1, scorers), thread_name_prefix="ggev-score")
+        if not format_only and _use_processes(pool, scorers, len(pending)):
+            def whole_remote(index: int) -> tuple[dict, dict, dict[str, Any], dict[str, int] | None]:
+                """In a worker process: one sample, and what it added to the counters the parent keeps."""
+                before, gt_counts = times.snapshot(), gt_cache.counts() if gt_cache is not None else None
+                whole(index)
+                gt_delta = None if gt_counts is None else {k: v - gt_counts[k] for k, v in gt_cache.counts().items()}
+                return ({n: stats[n][index] for n in counts}, {n: model_s[n][index] for n in counts},
+                        times.since(before), gt_delta)
+
+            def merge(index: int, result: tuple[dict, dict, dict[str, Any], dict[str, int] | None]) -> None:
+                sample_stats, sample_model_s, delta, gt_delta = result
+                for n in counts:
+                    stats[n][index], model_s[n][index] = sample_stats[n], sample_model_s[n]
+                times.add(delta)
+                if gt_delta is not None and gt_cache is not None:
+                    _add_gt_counts(gt_cache, gt_delta)
+                task.advance()
+
+            with ForkedWorkers(whole_remote, min(scorers, len(pending)), setup=_worker_setup,
+                               describe=lambda index: f"{entry.name} sample {samples[index].id!r}") as workers:
+                task = start_progress()  # after the fork: a rich bar's refresh thread is the parent's only
+                try:
+                    workers.run(pending, merge)
+                finally:
+                    task.close()
+            return _outcomes(started, times, gt_cache, gt_before, counts, stats, model_s)
+
+        def whole_and_advance(index: int) -> None:
+            whole(index)
+            task.advance()
+
+        task = start_progress()
+        threads = ThreadPoolExecutor(max_workers=max(1, scorers), thread_name_prefix="ggev-score")
         try:
-            for future in [pool.submit(whole, index) for index in pending]:
+            for future in [threads.submit(whole_and_advance, index) for index in pending]:
                 future.result()
         finally:
             # On an interrupt, samples being scored still reach the cache (resume relies on it); the rest wait.
-            pool.shutdown(wait=True, cancel_futures=True)
+            threads.shutdown(wait=True, cancel_futures=True)
             task.close()
         return _outcomes(started, times, gt_cache, gt_before, counts, stats, model_s)
 
+    task = start_progress()
     load_pool = ThreadPoolExecutor(max_workers=max(1, loaders), thread_name_prefix="ggev-load")
     score_pool = ThreadPoolExecutor(max_workers=max(1, scorers), thread_name_prefix="ggev-score")
     loading: deque[Future] = deque()
@@ -629,7 +714,7 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
             predictions, fresh = collect(item, computed)
             while len(scoring) >= 2 * max(1, scorers):
                 scoring.popleft().result()
-            scoring.append(score_pool.submit(finish, item, predictions, fresh))
+            scoring.append(score_pool.submit(finish_and_advance, item, predictions, fresh))
         while scoring:
             scoring.popleft().result()
     finally:
@@ -639,6 +724,40 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
         score_pool.shutdown(wait=True, cancel_futures=False)
         task.close()
     return _outcomes(started, times, gt_cache, gt_before, counts, stats, model_s)
+
+
+#: How an image-free method's whole samples run: ``"auto"`` (worker processes where :func:`_use_processes`
+#: allows, else threads), ``"processes"`` (forked workers wherever the platform forks) or ``"threads"``.
+POOLS = ("auto", "processes", "threads")
+
+
+def _use_processes(pool: str, workers: int, samples: int) -> bool:
+    """Whether whole samples run in forked worker processes rather than threads.
+
+    ``auto`` forks only where it pays and is safe: two or more workers and samples, a platform that forks
+    (:func:`ggev_eval.workers.fork_available`: not Windows or macOS), no torch in the process (a model method,
+    or torchrun's process group: their threads are not fork-safe) and not under torchrun.
+    """
+    if pool not in POOLS:
+        raise ValueError(f"pool must be one of {', '.join(POOLS)}, got {pool!r}")
+    if pool == "threads" or not fork_available() or workers < 2 or samples < 2:
+        return False
+    return pool == "processes" or ("torch" not in sys.modules and distributed.current() is None)
+
+
+def _worker_setup() -> None:
+    """In each worker process: OpenCV single-threaded (the workers are the parallelism; forked pools of its own
+    would oversubscribe the cores)."""
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None:
+        cv2.setNumThreads(0)
+
+
+def _add_gt_counts(cache: GroundTruthCache, delta: Mapping[str, int]) -> None:
+    """Add what a worker process's copy of the ground-truth cache counted for one sample."""
+    with cache._lock:
+        for name, n in delta.items():
+            setattr(cache, name, getattr(cache, name) + n)
 
 
 def _outcomes(started: float, times: _Times, gt_cache: GroundTruthCache | None, gt_before: dict[str, int] | None,
@@ -744,7 +863,7 @@ def _run_plans(protocol: ProtocolConfig, method: Method, store: PredictionStore,
                          plan.samples_total)
         _configure(method, plan)
         outcome = run_entry(plan, method, store, progress=run.progress, score=run.score, loaders=run.loaders,
-                            scorers=run.scorers, gt_cache=gt_cache)
+                            scorers=run.scorers, gt_cache=gt_cache, pool=run.pool)
         entry = plan.entry
         sample_ids = [s.id for s in plan.samples]
         for n, result in outcome.items():

@@ -277,28 +277,41 @@ def test_an_iteration_sweep_runs_one_forward_per_sample_and_scores_every_count(t
 
 
 class FakeFolder(FakeMethod):
-    """An image-free method whose outputs are files already (like ``folder``): nothing to cache twice."""
+    """An image-free method whose outputs are files already (like ``folder``): nothing to cache twice.
+
+    Its calls are also appended to ``log`` (one sample id a line): worker processes cannot add to ``calls``."""
 
     needs_images = False
     cache_predictions = False
 
+    def __init__(self, log: Path | None = None, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.log = log
+
     def predict(self, sample, left, right):
         assert left is None and right is None  # the runner never decodes images for it
+        if self.log is not None:
+            with open(self.log, "a") as handle:
+                handle.write(sample.id + "\n")
         return FakeMethod.predict(self, sample, np.zeros((12, 16, 3), np.uint8), np.zeros((12, 16, 3), np.uint8))
 
+    def logged(self) -> list[str]:
+        return self.log.read_text().split() if self.log is not None and self.log.exists() else []
 
-def test_image_free_methods_cache_statistics_only_and_score_the_same(tmp_path: Path, protocol):
+
+@pytest.mark.parametrize("pool", ["threads", "processes"])
+def test_image_free_methods_cache_statistics_only_and_score_the_same(tmp_path: Path, protocol, pool: str):
     reference = tmp_path / "reference"
     evaluate(protocol, FakeMethod(), reference, plans=_plans(protocol), progress=Progress(enabled=False))
     out = tmp_path / "folder"
-    method = FakeFolder()
-    evaluate(protocol, method, out, plans=_plans(protocol), progress=Progress(enabled=False))
-    assert sorted(method.calls) == [f"{i:06d}_10" for i in range(9)]
+    method = FakeFolder(tmp_path / "calls.txt")
+    evaluate(protocol, method, out, plans=_plans(protocol), progress=Progress(enabled=False), pool=pool, scorers=2)
+    assert sorted(method.logged()) == [f"{i:06d}_10" for i in range(9)]
     assert _metrics_of(out) == _metrics_of(reference)
     assert not list((out / "cache").rglob("*.npy")) and len(list((out / "cache" / "stats").rglob("*.json"))) == 9
-    again = FakeFolder()
-    evaluate(protocol, again, out, plans=_plans(protocol), progress=Progress(enabled=False))
-    assert again.calls == [] and _metrics_of(out) == _metrics_of(reference)
+    again = FakeFolder(tmp_path / "again.txt")
+    evaluate(protocol, again, out, plans=_plans(protocol), progress=Progress(enabled=False), pool=pool, scorers=2)
+    assert again.logged() == [] and _metrics_of(out) == _metrics_of(reference)
 
 
 def test_a_sweep_decodes_each_ground_truth_once(tmp_path: Path, protocol):

@@ -2,8 +2,9 @@
 
 The runner owns batching, background loading, caching and scoring; an adapter only turns one sample into a
 disparity map at the sample's own resolution. Adapters that do not look at the images (``folder``) say so
-with ``needs_images = False`` and the runner never decodes them; their ``predict`` runs in the runner's
-loader threads. An adapter whose predictions are files already may set ``cache_predictions = False`` (read
+with ``needs_images = False`` and the runner never decodes them; their ``predict`` runs with the rest of a
+sample's work in the runner's worker processes (forked, where the platform allows) or threads, so it must not
+rely on state kept in the adapter object between samples. An adapter whose predictions are files already may set ``cache_predictions = False`` (read
 with ``getattr``, default ``True``): the runner then caches only the per-image statistics, not a second
 copy of each map.
 
