@@ -745,12 +745,30 @@ def _use_processes(pool: str, workers: int, samples: int) -> bool:
     return pool == "processes" or ("torch" not in sys.modules and distributed.current() is None)
 
 
+#: glibc ``mallopt`` parameters and the values the workers set: freed arrays stay mapped for the next sample.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_WORKER_MALLOC = {_M_MMAP_THRESHOLD: 32 << 20, _M_TRIM_THRESHOLD: 128 << 20}
+
+
 def _worker_setup() -> None:
     """In each worker process: OpenCV single-threaded (the workers are the parallelism; forked pools of its own
-    would oversubscribe the cores)."""
+    would oversubscribe the cores), and glibc's allocator told to keep freed memory.
+
+    A sample allocates ~11 MB of short-lived arrays (decoded maps, masks, temporaries); by default glibc maps
+    each large one afresh and unmaps it on free, so every sample first-touches every page again: ~2,800 page
+    faults a sample, a quarter of a warm sample's CPU time in the kernel. Serving them from a heap that is not
+    trimmed reuses the pages (``mallopt``; a no-op where the C library has none)."""
     cv2 = sys.modules.get("cv2")
     if cv2 is not None:
         cv2.setNumThreads(0)
+    try:
+        import ctypes
+
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # not glibc
+        return
+    for parameter, value in _WORKER_MALLOC.items():
+        mallopt(parameter, value)
 
 
 def _add_gt_counts(cache: GroundTruthCache, delta: Mapping[str, int]) -> None:
