@@ -52,7 +52,7 @@ _KITTI_SCALE = 256  # KITTI PNGs store d * 256 (devkit io_disp.h)
 
 def default_root() -> Path:
     """``<cache_dir()>/gt``: beside the demo benchmarks under ``$GGEV_CACHE`` (default ``~/.cache/ggev-eval``)."""
-    from ggev_eval.demo.cache import cache_dir
+    from ggev_eval.resources import cache_dir  # not ggev_eval.demo: its generator is no run's business
 
     return cache_dir() / "gt"
 

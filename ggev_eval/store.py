@@ -406,10 +406,12 @@ class PredictionStore:
 
     def save_stats(self, entry: str, sample_id: str, iterations: int | None, stats: Mapping[str, Any],
                    extra: Mapping[str, Any] | None = None, key: Mapping[str, Any] | None = None) -> None:
-        """Write one sample's statistics and their ``key`` atomically (after its prediction)."""
+        """Write one sample's statistics and their ``key`` atomically (after its prediction), as compact JSON
+        (one item per sample: unindented it costs a quarter of the time to write)."""
         self.ensure_manifest()
         record = {"sample": sample_id, "stats": stats, **(extra or {}), "key": key}
-        atomic_write_json(self.stats_path(entry, sample_id, iterations), jsonable(record), allow_nan=True)
+        atomic_write_json(self.stats_path(entry, sample_id, iterations), jsonable(record), allow_nan=True,
+                          indent=None, separators=(",", ":"))
 
 
 # ------------------------------------------------------------------------------------ reading items

@@ -89,7 +89,8 @@ def _failing_open(monkeypatch, name_part: str, code: int = errno.ENOSPC) -> None
 
     def fake_open(file, mode="r", *args, **kwargs):
         handle = real_open(file, mode, *args, **kwargs)
-        return FullDisk(handle) if "w" in mode and name_part in os.fspath(file) else handle
+        writes = "w" in mode or "x" in mode  # "x": an atomic file's temporary is created exclusively
+        return FullDisk(handle) if writes and name_part in os.fspath(file) else handle
 
     monkeypatch.setattr(atomic, "open", fake_open, raising=False)
 

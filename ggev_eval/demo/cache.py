@@ -19,19 +19,13 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+from ggev_eval.resources import cache_dir
+
 __all__ = ["cache_dir", "demo_root"]
 
 _MARKER = ".ggev-demo.json"
 _LOCK = "demo.lock"  # not hidden: the folder holds demos and this lock, and no hidden file but a staging one
 _STAGING_PREFIX = ".demo-seed"  # staging folders: ".<tag>.<random>"
-
-
-def cache_dir() -> Path:
-    """``$GGEV_CACHE``, else ``$XDG_CACHE_HOME/ggev-eval``, else ``~/.cache/ggev-eval``."""
-    if os.environ.get("GGEV_CACHE"):
-        return Path(os.environ["GGEV_CACHE"]).expanduser()
-    base = Path(os.environ["XDG_CACHE_HOME"]).expanduser() if os.environ.get("XDG_CACHE_HOME") else Path.home() / ".cache"
-    return base / "ggev-eval"
 
 
 def demo_root(seed: int = 0, directory: str | os.PathLike[str] | None = None) -> Path:

@@ -13,28 +13,58 @@ from __future__ import annotations
 import errno
 import json
 import os
-import secrets
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, BinaryIO, Callable, Iterator, TypeVar
 
 __all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "atomic_write_json"]
 
+T = TypeVar("T")
 
-def _reserve_temp(path: Path) -> Path:
-    """Create an empty, exclusive temporary file beside ``path`` keeping its suffix (so encoders that
-    choose a format by extension, such as ``cv2.imwrite``, still work on it)."""
+
+def _create_temp(path: Path, create: Callable[[Path], T]) -> tuple[Path, T]:
+    """A new temporary file beside ``path`` keeping its suffix (so encoders that choose a format by extension,
+    such as ``cv2.imwrite``, still work on it), made by ``create``, which must fail if the name exists."""
     path.parent.mkdir(parents=True, exist_ok=True)
     for _ in range(100):
-        temp = path.with_name(f".{path.stem}.{secrets.token_hex(6)}.tmp{path.suffix}")
+        temp = path.with_name(f".{path.stem}.{os.urandom(6).hex()}.tmp{path.suffix}")
         try:
-            # 0o666 filtered by the umask: the final file gets ordinary permissions (mkstemp's 0o600 would not).
-            fd = os.open(temp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+            return temp, create(temp)
         except FileExistsError:
             continue
-        os.close(fd)
-        return temp
     raise FileExistsError(f"could not create a temporary file beside {path}")
+
+
+def _create_empty(temp: Path) -> None:
+    # 0o666 filtered by the umask: the final file gets ordinary permissions (mkstemp's 0o600 would not).
+    os.close(os.open(temp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666))
+
+
+def _open_exclusive(temp: Path) -> BinaryIO:
+    return open(temp, "xb")  # exclusive, 0o666 filtered by the umask, as _create_empty
+
+
+def _commit(temp: Path, path: Path, exclusive: bool) -> None:
+    """Move the finished temporary file onto ``path`` (exclusively: a hard link that fails if it exists)."""
+    if exclusive:
+        try:
+            os.link(temp, path)
+        except FileExistsError:
+            raise FileExistsError(errno.EEXIST, "exists already", str(path)) from None
+        temp.unlink()
+    else:
+        os.replace(temp, path)
+
+
+def _discard(temp: Path, path: Path, error: BaseException) -> None:
+    """Remove the temporary file after ``error``; re-raise an ``OSError`` that names no file naming ``path``."""
+    try:
+        temp.unlink()
+    except FileNotFoundError:
+        pass
+    if isinstance(error, OSError) and error.errno is not None and error.filename in (None, str(temp)):
+        # A failed write (ENOSPC, EDQUOT ...) names no file, or only the temporary one: name the destination.
+        raise OSError(error.errno, error.strerror or os.strerror(error.errno), str(path)) from error
 
 
 @contextmanager
@@ -57,7 +87,7 @@ def atomic_path(path: str | os.PathLike[str], *, fsync: bool = False, exclusive:
     done 1
     """
     path = Path(path)
-    temp = _reserve_temp(path)
+    temp, _ = _create_temp(path, _create_empty)
     try:
         yield temp
         if fsync:
@@ -66,31 +96,28 @@ def atomic_path(path: str | os.PathLike[str], *, fsync: bool = False, exclusive:
                 os.fsync(fd)
             finally:
                 os.close(fd)
-        if exclusive:
-            try:
-                os.link(temp, path)
-            except FileExistsError:
-                raise FileExistsError(errno.EEXIST, "exists already", str(path)) from None
-            temp.unlink()
-        else:
-            os.replace(temp, path)
+        _commit(temp, path, exclusive)
     except BaseException as error:
-        try:
-            temp.unlink()
-        except FileNotFoundError:
-            pass
-        if isinstance(error, OSError) and error.errno is not None and error.filename in (None, str(temp)):
-            # A failed write (ENOSPC, EDQUOT ...) names no file, or only the temporary one: name the destination.
-            raise OSError(error.errno, error.strerror or os.strerror(error.errno), str(path)) from error
+        _discard(temp, path, error)
         raise
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, *, fsync: bool = False,
                        exclusive: bool = False) -> None:
-    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`)."""
-    with atomic_path(path, fsync=fsync, exclusive=exclusive) as temp:
-        with open(temp, "wb") as handle:
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`) through the temporary file as it is
+    created (one open instead of two: a run writes small cache items per sample)."""
+    path = Path(path)
+    temp, handle = _create_temp(path, _open_exclusive)
+    try:
+        with handle:
             handle.write(data)
+            if fsync:
+                handle.flush()
+                os.fsync(handle.fileno())
+        _commit(temp, path, exclusive)
+    except BaseException as error:
+        _discard(temp, path, error)
+        raise
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str, *, encoding: str = "utf-8",
