@@ -11,7 +11,11 @@ devkit layout, the dataset layout and predictions). Each round runs, interleaved
 
 Each figure is a subprocess: wall (``perf_counter``), CPU (the children's user + system time from
 ``getrusage``) and CPU / (wall x cores), with cores = the CPUs this process may use (its affinity mask; run
-under ``taskset -c 0,1`` to measure two cores). One untimed cold run first warms the page cache. The devkit's
+under ``taskset -c 0,1`` to measure two cores), and the run-queue wait: how long its threads and worker
+processes were ready but waited for a core (``/proc/*/schedstat``; above 5% of wall x cores the figure is
+marked ``(load)``: the machine was shared and its wall time is not the program's). The commands run with
+bytecode caching on, as an installed package does (``PYTHONDONTWRITEBYTECODE`` is dropped for them and
+``PYTHONPYCACHEPREFIX`` points at a temporary folder). One untimed cold run first warms the page cache. The devkit's
 ``stats_disp_{noc,occ}_0.txt`` must equal the CLI's numbers printed the devkit's way (``%f`` of the float32
 fractions); without ``--devkit`` a plain per-row Python implementation of the devkit's rules checks them
 (``--no-reference`` skips it). Then a breakdown says where the remaining time goes: start-up (interpreter and
@@ -71,6 +75,7 @@ ENGINE_KEYS = {  # our key for each devkit column
 }
 GOALS = {"cold": 3.0, "warm": 8.0}  # issue 14: times faster than the devkit (wall)
 UTILISATION_GOAL = 0.85
+LOAD_SHARE = 0.05  # run-queue wait over wall x cores above which a figure is marked as taken under load
 
 
 def cores() -> int:
@@ -82,14 +87,53 @@ def children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def timed(cmd: list[str], *, cwd: Path | None = None, env: dict[str, str] | None = None) -> tuple[float, float]:
-    """(wall s, CPU s) of one subprocess; its output is discarded unless it fails."""
+def _descendants(pid: int) -> list[int]:
+    """``pid`` and every process under it (Linux ``/proc/<pid>/task/*/children``)."""
+    found = [pid]
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/children") as handle:
+                for child in handle.read().split():
+                    found += _descendants(int(child))
+    except OSError:
+        pass
+    return found
+
+
+def _run_queue_s(pid: int, seen: dict[tuple[int, str], int]) -> None:
+    """Record the run-queue wait (ns, ``/proc/.../schedstat``) of every thread of ``pid``'s process tree."""
+    for process in _descendants(pid):
+        try:
+            tids = os.listdir(f"/proc/{process}/task")
+        except OSError:
+            continue
+        for tid in tids:
+            try:
+                with open(f"/proc/{process}/task/{tid}/schedstat") as handle:
+                    seen[process, tid] = int(handle.read().split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+
+
+def timed(cmd: list[str], *, cwd: Path | None = None, env: dict[str, str] | None = None) -> tuple[float, float, float | None]:
+    """(wall s, CPU s, run-queue wait s) of one subprocess; its output is discarded unless it fails.
+
+    The run-queue wait is the time the command's threads and worker processes were ready to run but waited
+    for a core (other load on the machine), summed over them (polled every 10 ms from ``/proc``; ``None``
+    where there is no ``schedstat``): near 0 on a quiet machine, and the reason a loaded one's wall is long."""
     cpu, start = children_cpu(), time.perf_counter()
-    proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
-    wall = time.perf_counter() - start
-    if proc.returncode != 0:
-        raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {(proc.stderr or proc.stdout).strip()[-800:]}")
-    return wall, children_cpu() - cpu
+    waits: dict[tuple[int, str], int] = {}
+    with tempfile.TemporaryFile("w+") as output:
+        proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=output, stderr=subprocess.STDOUT, text=True)
+        while proc.poll() is None:
+            _run_queue_s(proc.pid, waits)
+            time.sleep(0.01)
+        wall = time.perf_counter() - start
+        if proc.returncode != 0:
+            output.seek(0)
+            raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {output.read().strip()[-800:]}")
+    queued = sum(waits.values()) / 1e9 if waits or os.path.exists(f"/proc/{os.getpid()}/schedstat") else None
+    return wall, children_cpu() - cpu, queued
 
 
 # ----------------------------------------------------------------------------------------- numbers
@@ -184,7 +228,7 @@ def cli_command(data: Path, pred: Path, out: Path, frames: int, total: int) -> l
     return cmd + (["--limit", str(frames)] if frames < total else [])
 
 
-def run_devkit(binary: Path, data: Path) -> tuple[float, float]:
+def run_devkit(binary: Path, data: Path) -> tuple[float, float, float | None]:
     result = data / "devkit" / "results" / "bench"
     for child in result.iterdir():  # a clean result folder each time: only the predictions stay
         if child.name != "data":
@@ -194,7 +238,7 @@ def run_devkit(binary: Path, data: Path) -> tuple[float, float]:
 
 def breakdown(data: Path, pred: Path, frames: int, gt_cache: Path) -> dict[str, float]:
     """Per-frame CPU ms of each stage on one thread (process time), over up to 50 frames."""
-    env = {**os.environ, "GGEV_CACHE": str(gt_cache)}
+    env = child_env(GGEV_CACHE=str(gt_cache))
     code = f"""
 import json, time, dataclasses
 from pathlib import Path
@@ -244,7 +288,17 @@ def frames_folder(parser: argparse.ArgumentParser, args: argparse.Namespace, tmp
 def startup_seconds() -> float:
     """Wall time of an interpreter importing what a folder eval imports (median of 3)."""
     code = "import ggev_eval.cli, ggev_eval.runner, ggev_eval.methods, ggev_eval.report.tables, ggev_eval.protocol"
-    return statistics.median(timed([sys.executable, "-c", code])[0] for _ in range(3))
+    return statistics.median(timed([sys.executable, "-c", code], env=child_env())[0] for _ in range(3))
+
+
+def child_env(**extra: str) -> dict[str, str]:
+    """The environment of the timed commands: this one's, with bytecode caching on (an installed package has
+    its ``.pyc`` files; ``PYTHONDONTWRITEBYTECODE`` would compile ~80 modules in every run, ~0.2 s), kept in a
+    folder of this run's own (``PYTHONPYCACHEPREFIX``) so nothing is written into the source tree."""
+    env = {**os.environ, **extra}
+    if env.pop("PYTHONDONTWRITEBYTECODE", None) is not None:
+        env.setdefault("PYTHONPYCACHEPREFIX", str(Path(tempfile.gettempdir()) / "ggev-scoring-pycache"))
+    return env
 
 
 def main() -> int:
@@ -271,12 +325,12 @@ def main() -> int:
             devkit = None
         pred_b = other_method(data / "pred", tmp / "pred_b")
         n_cores = cores()
-        runs: dict[str, list[tuple[float, float]]] = {"devkit": [], "cold": [], "warm": []}
+        runs: dict[str, list[tuple[float, float, float | None]]] = {"devkit": [], "cold": [], "warm": []}
 
-        def cold(r: str) -> tuple[Path, Path, tuple[float, float]]:
+        def cold(r: str) -> tuple[Path, Path, tuple[float, float, float | None]]:
             cache, out = tmp / f"gt-{r}", tmp / f"cold-{r}"
-            env = {**os.environ, "GGEV_CACHE": str(cache)}
-            return cache, out, timed(cli_command(data, data / "pred", out, frames, total), env=env)
+            return cache, out, timed(cli_command(data, data / "pred", out, frames, total),
+                                     env=child_env(GGEV_CACHE=str(cache)))
 
         cold("warmup")  # untimed: page cache, bytecode
         for r in range(args.rounds):
@@ -284,8 +338,8 @@ def main() -> int:
                 runs["devkit"].append(run_devkit(devkit, data))
             cache, cold_out, figures = cold(str(r))
             runs["cold"].append(figures)
-            env = {**os.environ, "GGEV_CACHE": str(cache)}
-            runs["warm"].append(timed(cli_command(data, pred_b, tmp / f"warm-{r}", frames, total), env=env))
+            runs["warm"].append(timed(cli_command(data, pred_b, tmp / f"warm-{r}", frames, total),
+                                      env=child_env(GGEV_CACHE=str(cache))))
 
         ours = cli_printed(cold_out)
         if devkit is not None:
@@ -303,18 +357,28 @@ def main() -> int:
                     print(f"  {'':20s} them {' '.join(truth[gt])}")
             if ours != truth and devkit is not None:
                 print("  (a devkit built without the docstring's `#define fabs` forms |e|/|gt| in float32: rebuild it)")
-        medians = {name: (statistics.median(w for w, _ in r), statistics.median(c for _, c in r))
+        medians = {name: (statistics.median(w for w, _, _ in r), statistics.median(c for _, c, _ in r),
+                          None if any(q is None for _, _, q in r) else statistics.median(q for _, _, q in r))
                    for name, r in runs.items() if r}
         print(f"{'':8s} {'wall':>9s} {'CPU':>8s} {'CPU/(wall x cores)':>19s} {'vs devkit (wall)':>17s} {'goal':>6s}"
-              f"   rounds (wall)")
-        for name, (wall, cpu) in medians.items():
+              f" {'run-queue wait':>15s}   rounds (wall)")
+        loaded = False
+        for name, (wall, cpu, queued) in medians.items():
             ratio = medians["devkit"][0] / wall if "devkit" in medians and name != "devkit" else None
             goal = GOALS.get(name)
             shown = f"x{ratio:5.2f}" if ratio else "-"
             verdict = "" if ratio is None or goal is None else ("ok" if ratio >= goal else "short")
             util = cpu / (wall * n_cores)
+            # Waiting for a core more than 5% of the cores' time: others' load stretched this wall time.
+            busy = queued is not None and queued > LOAD_SHARE * wall * n_cores
+            loaded |= busy
+            waited = "-" if queued is None else f"{queued:6.2f} s{' (load)' if busy else ''}"
             print(f"{name:8s} {wall:7.2f} s {cpu:6.2f} s {util:13.2f}{'':6s} {shown:>17s} "
-                  f"{(f'x{goal:g} ' + verdict) if goal else '':>9s}   {' '.join(f'{w:.2f}' for w, _ in runs[name])}")
+                  f"{(f'x{goal:g} ' + verdict) if goal else '':>9s} {waited:>15s}   "
+                  f"{' '.join(f'{w:.2f}' for w, _, _ in runs[name])}")
+        if loaded:
+            print(f"  (load): the run waited for a core more than {LOAD_SHARE:.0%} of its core time: the machine was "
+                  f"shared, so wall and CPU/(wall x cores) understate; the CPU column is still comparable")
         startup = startup_seconds()
         stages = breakdown(data, data / "pred", frames, tmp / "gt-0")
         cold_cpu = stages["prediction decode"] + stages["ground-truth decode"] + stages["statistics"]

@@ -43,11 +43,10 @@ import sys
 import threading
 import time
 from collections import deque
-from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -62,6 +61,9 @@ from ggev_eval.provenance import run_provenance, utc_now
 from ggev_eval.results import BenchmarkResult, RunResult, write_results
 from ggev_eval.store import DAMAGED, PredictionStore, check_out_dir
 from ggev_eval.workers import ForkedWorkers, fork_available
+
+if TYPE_CHECKING:
+    from concurrent.futures import Future
 
 __all__ = [
     "RunOptions",
@@ -671,6 +673,8 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
             whole(index)
             task.advance()
 
+        from concurrent.futures import ThreadPoolExecutor  # the thread paths only: ~15 ms of start-up with logging
+
         task = start_progress()
         threads = ThreadPoolExecutor(max_workers=max(1, scorers), thread_name_prefix="ggev-score")
         try:
@@ -681,6 +685,8 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
             threads.shutdown(wait=True, cancel_futures=True)
             task.close()
         return _outcomes(started, times, gt_cache, gt_before, counts, stats, model_s)
+
+    from concurrent.futures import ThreadPoolExecutor
 
     task = start_progress()
     load_pool = ThreadPoolExecutor(max_workers=max(1, loaders), thread_name_prefix="ggev-load")
