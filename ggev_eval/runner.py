@@ -246,7 +246,8 @@ class RunOptions:
         iterations: Override the protocol's iteration count (recorded in the results).
         fresh: Discard the run directory's cache first.
         progress: Progress reporter (``None``: silent).
-        score: Per-image scoring function (tests substitute their own).
+        score: Per-image scoring function (tests substitute their own; for an image-free method it runs in
+            the worker processes, so side effects stay there).
         loaders, scorers: Worker threads decoding inputs / scoring and caching (default: the cores this
             process may use). An image-free method (``folder``) runs whole samples in the ``scorers`` pool.
         argv: The command line recorded in provenance (default ``sys.argv``).
