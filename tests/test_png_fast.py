@@ -259,3 +259,10 @@ def test_folder_reads_each_prediction_once(tmp_path, monkeypatch):
     copy = pickle.loads(pickle.dumps(method))
     _same(copy.predict(sample), prediction)
 
+
+
+def test_very_wide_files_go_to_opencv():
+    image = _image((2, 70000), np.uint8, smooth=True)
+    data = png(image, filters=1)
+    assert pngdecode.decode_gray(data) is None  # beyond its size limits: OpenCV's limits and errors apply
+    _same(_read(data), _opencv(data))

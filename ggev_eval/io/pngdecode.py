@@ -42,9 +42,9 @@ _U32 = struct.Struct(">I")
 #: Informational chunks libpng reads without changing the samples (checked against OpenCV in the tests);
 #: any other chunk besides IHDR/IDAT/IEND sends the file to OpenCV.
 _SKIPPED = frozenset({b"tEXt", b"zTXt", b"iTXt", b"tIME", b"pHYs"})
-#: Larger images go to OpenCV (its own limits and errors apply there).
-_MAX_SIDE = 1 << 20
-_MAX_PIXELS = 1 << 27
+#: Larger images go to OpenCV (well inside libpng's and OpenCV's own size limits, whose errors apply there).
+_MAX_SIDE = 1 << 16
+_MAX_PIXELS = 1 << 26
 _crc32 = getattr(_inflate_module, "crc32", zlib.crc32)
 _IHDR_CRC, _IDAT_CRC = _crc32(b"IHDR"), _crc32(b"IDAT")  # a chunk's CRC covers its type, then its body
 
