@@ -391,10 +391,11 @@ class _Keys:
 
 
 def _keys(entry: BenchmarkConfig, entry_hash: str, sample: Sample, method: Method, fingerprint: str, *,
-          content: bool = False) -> _Keys:
+          content: bool = False, inputs: Mapping[str, Any] | None = None) -> _Keys:
     """The keys of a sample's statistics (entry hash, fingerprint, every input file, the method's own inputs)
-    and prediction (fingerprint, padding, the files a method reads). ``stat`` only, unless ``content``."""
-    inputs = sample.input_identities()
+    and prediction (fingerprint, padding, the files a method reads). ``stat`` only, unless ``content``;
+    ``inputs``: the sample's file identities taken a moment ago (re-keying on content after a read)."""
+    inputs = dict(sample.input_identities() if inputs is None else inputs)
     method_inputs = getattr(method, "method_inputs", None)
     own = dict(method_inputs(sample, content=content)) if method_inputs is not None else {}
     read = {key: inputs[key] for key in PREDICTION_INPUTS if key in inputs}
@@ -555,16 +556,11 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
         return store.prediction_path(entry.dataset, entry.split, entry.resolution, sample.id, n)
 
     method_inputs = getattr(method, "method_inputs", None)
-    # An image-free method reads its own inputs to predict anyway: key a sample it computes on their content at once.
-    content_first = method_inputs is not None and not method.needs_images
 
     def load(index: int) -> _Loaded:
         t0 = time.perf_counter()
         sample = samples[index]
-        key = keys[index]
-        content = key is None and content_first
-        if key is None:
-            key = _keys(entry, entry_hash, sample, method, store.fingerprint, content=content)
+        key = keys[index] or _keys(entry, entry_hash, sample, method, store.fingerprint)
         item = _Loaded(index, sample, keys=key)
         problem = None
         for n in counts:
@@ -584,9 +580,11 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
             t1 = time.perf_counter()
             item.computed = _predict(method, sample, None, None, item.wanted)
             item.compute_s = time.perf_counter() - t1
-        if item.wanted and method_inputs is not None and not content:
-            # the method's own files were just read: key the new items on their content too
-            item.keys = _keys(entry, entry_hash, sample, method, store.fingerprint, content=True)
+        if item.wanted and method_inputs is not None:
+            # the method's own files were just read: key the new items on their content too (the folder method
+            # hashed the bytes it decoded); the sample's own files were stat'ed a moment ago
+            item.keys = _keys(entry, entry_hash, sample, method, store.fingerprint, content=True,
+                              inputs=key.stats["inputs"])
         return item
 
     def finish(item: _Loaded, predictions: dict[int | None, np.ndarray], fresh: set[int | None]) -> None:
