@@ -14,9 +14,12 @@ import pytest
 from ggev_eval.demo import demo_root
 
 HEAVY = ("torch", "pandas", "matplotlib")
+# A folder eval's own start-up also leaves out the demo generator (shutil's compression modules with it) and,
+# scoring in worker processes, the thread pools (concurrent.futures, logging).
+FOLDER_UNUSED = ("ggev_eval.demo", "concurrent.futures")
 # Runs the CLI in a fresh interpreter and prints which heavy modules the run left in sys.modules.
 PROBE = ("import json, sys\nfrom ggev_eval.cli import main\nrc = main(sys.argv[1:])\n"
-         f"print(json.dumps({{'rc': rc, 'loaded': [m for m in {HEAVY!r} if m in sys.modules]}}))\n")
+         f"print(json.dumps({{'rc': rc, 'loaded': [m for m in {HEAVY + FOLDER_UNUSED!r} if m in sys.modules]}}))\n")
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +44,7 @@ def test_folder_and_sgbm_runs_import_no_torch_pandas_or_matplotlib(method: str, 
         gt = demo_root(seed=0, directory=demo_dir) / "kitti2015" / "training" / "disp_occ_0"
         args += ["--pred-dir", str(gt)]
     probe = _probe(args)
-    assert probe == {"rc": 0, "loaded": []}
+    assert probe["rc"] == 0 and not set(probe["loaded"]) & set(HEAVY)
     provenance = json.loads((out / "results.json").read_text())["provenance"]
     assert provenance["torch"] == importlib.metadata.version("torch")
     assert (provenance["cuda"], provenance["cudnn"], provenance["cuda_available"]) == (None, None, None)
@@ -58,3 +61,12 @@ def test_a_run_that_imported_torch_records_its_cuda_fields():
     assert info["torch"] == torch.__version__
     assert info["cuda"] == torch.version.cuda
     assert info["cuda_available"] == torch.cuda.is_available()
+
+
+@pytest.mark.skipif(sys.platform in ("win32", "darwin"), reason="threads score there (no fork): concurrent.futures")
+def test_a_folder_run_on_a_data_root_imports_neither_the_demo_nor_thread_pools(demo_dir: Path, tmp_path: Path):
+    root = demo_root(seed=0, directory=demo_dir)
+    probe = _probe(["eval", "--protocol", "kitti2015", "--method", "folder", "--data-root", str(root),
+                    "--pred-dir", str(root / "kitti2015" / "training" / "disp_occ_0"), "--out", str(tmp_path / "run"),
+                    "--quiet"])
+    assert probe == {"rc": 0, "loaded": []}
