@@ -9,7 +9,8 @@ numbers only.
 How it behaves:
 
 * **Order and balance**: items are handed out in order, two in flight per worker (a worker never waits for
-  the parent's round trip); each result is given to ``on_result`` in the parent as it arrives.
+  the parent's round trip) until the last ones, which go one at a time to whichever worker is free; each
+  result is given to ``on_result`` in the parent as it arrives.
 * **Errors**: a task's exception is sent back (its traceback as the cause, as :mod:`concurrent.futures`
   does; an exception that cannot be pickled becomes a :class:`WorkerError` with its type and message); the
   parent stops handing out items, waits for the ones in flight, then raises the error of the lowest item.
@@ -216,8 +217,9 @@ class ForkedWorkers:
 
         def hand_out() -> None:
             for worker in pool:
+                # Near the end one item each: a worker holding two while another idles would be a serial tail.
                 while queue and not errors and not interrupted and worker.tasks is not None \
-                        and len(worker.running) < IN_FLIGHT:
+                        and len(worker.running) < (IN_FLIGHT if len(queue) > len(pool) else 1):
                     item = queue.pop()
                     worker.running.append(item)
                     worker.tasks.send(item)

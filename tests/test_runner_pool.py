@@ -71,8 +71,9 @@ def test_a_bad_prediction_file_is_named_in_one_line(kitti: Path, tmp_path: Path)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and str(broken) in lines[0] and "Traceback" not in proc.stderr
-    # the other samples were scored and cached: a rerun after fixing the file computes only that one
-    assert len(list((tmp_path / "run" / "cache" / "stats").rglob("*.json"))) == 2
+    # samples that ran were cached (a rerun after fixing the file computes only what is missing), the bad one not
+    cached = {p.stem for p in (tmp_path / "run" / "cache" / "stats").rglob("*.json")}
+    assert "000000_10" in cached and broken.stem not in cached
 
 
 SCRIPT = textwrap.dedent('''
