@@ -30,11 +30,12 @@ from __future__ import annotations
 
 import os
 import pickle
+import select
 import signal
+import struct
 import sys
 import traceback
 from dataclasses import dataclass, field
-from multiprocessing.connection import Connection, Pipe, wait
 from typing import Any, Callable, Sequence
 
 __all__ = ["WorkerError", "ForkedWorkers", "fork_available"]
@@ -63,11 +64,64 @@ class _RemoteTraceback(Exception):
         return self.text
 
 
+class _Channel:
+    """One end of a pipe that carries pickled objects, each after its length (8 bytes, little-endian).
+
+    Plain ``os.pipe`` ends rather than :mod:`multiprocessing.connection`: importing that costs an eval's
+    start-up ~10 ms (sockets, tempfile, hmac) for what this needs of it."""
+
+    _HEADER = struct.Struct("<Q")
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+
+    def send(self, obj: Any) -> None:
+        data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)  # raises before anything is written
+        view = memoryview(self._HEADER.pack(len(data)) + data)
+        while view:
+            view = view[os.write(self.fd, view):]
+
+    def recv(self) -> Any:
+        """The next object; :class:`EOFError` once the other end is closed (a message cut short included)."""
+        (size,) = self._HEADER.unpack(self._exactly(self._HEADER.size))
+        return pickle.loads(self._exactly(size))
+
+    def _exactly(self, size: int) -> bytes:
+        chunks = []
+        while size:
+            chunk = os.read(self.fd, min(size, 1 << 20))
+            if not chunk:
+                raise EOFError
+            chunks.append(chunk)
+            size -= len(chunk)
+        return b"".join(chunks)
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
+
+
+def _pipe() -> tuple[_Channel, _Channel]:
+    """(reader, writer); the descriptors are not inherited by programs a task may run (``O_CLOEXEC``)."""
+    reader, writer = os.pipe()
+    return _Channel(reader), _Channel(writer)
+
+
+def _readable(channels: list[_Channel]) -> list[_Channel]:
+    """The channels with something to read (or closed at the other end), waiting until one has."""
+    poller = select.poll()
+    for channel in channels:
+        poller.register(channel.fd, select.POLLIN)
+    ready = {fd for fd, _ in poller.poll()}
+    return [channel for channel in channels if channel.fd in ready]
+
+
 @dataclass
 class _Worker:
     pid: int
-    tasks: Connection | None  # parent -> worker: item numbers (None once closed)
-    results: Connection  # worker -> parent: ("ok" | "error", item, payload, traceback text)
+    tasks: _Channel | None  # parent -> worker: item numbers (None once closed)
+    results: _Channel  # worker -> parent: ("ok" | "error", item, payload, traceback text)
     running: list[int] = field(default_factory=list)
 
 
@@ -95,7 +149,7 @@ def _die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def _serve(task: Callable[[int], Any], tasks: Connection, results: Connection, setup: Callable[[], None] | None) -> None:
+def _serve(task: Callable[[int], Any], tasks: _Channel, results: _Channel, setup: Callable[[], None] | None) -> None:
     """A worker's loop: run ``task`` on each item number received until the parent closes the pipe."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; in-flight items finish
     if setup is not None:
@@ -117,7 +171,7 @@ def _serve(task: Callable[[int], Any], tasks: Connection, results: Connection, s
 
 def _fork(task: Callable[[int], Any], count: int, setup: Callable[[], None] | None) -> list[_Worker]:
     """Start ``count`` workers; each keeps only its own ends of its own two pipes."""
-    pipes = [(Pipe(duplex=False), Pipe(duplex=False)) for _ in range(count)]  # ((reader, writer), (reader, writer))
+    pipes = [(_pipe(), _pipe()) for _ in range(count)]  # ((reader, writer), (reader, writer))
     everything = [end for pair in pipes for pipe in pair for end in pipe]
     for stream in (sys.stdout, sys.stderr):
         try:
@@ -227,7 +281,7 @@ class ForkedWorkers:
         hand_out()
         while any(worker.running for worker in pool):
             try:
-                ready = wait([worker.results for worker in pool if worker.running])
+                ready = _readable([worker.results for worker in pool if worker.running])
             except KeyboardInterrupt:
                 if interrupted:
                     raise

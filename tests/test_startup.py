@@ -15,8 +15,8 @@ from ggev_eval.demo import demo_root
 
 HEAVY = ("torch", "pandas", "matplotlib")
 # A folder eval's own start-up also leaves out the demo generator (shutil's compression modules with it) and,
-# scoring in worker processes, the thread pools (concurrent.futures, logging).
-FOLDER_UNUSED = ("ggev_eval.demo", "concurrent.futures")
+# scoring in worker processes, the thread pools (concurrent.futures, logging) and multiprocessing (plain pipes).
+FOLDER_UNUSED = ("ggev_eval.demo", "concurrent.futures", "multiprocessing")
 # Runs the CLI in a fresh interpreter and prints which heavy modules the run left in sys.modules.
 PROBE = ("import json, sys\nfrom ggev_eval.cli import main\nrc = main(sys.argv[1:])\n"
          f"print(json.dumps({{'rc': rc, 'loaded': [m for m in {HEAVY + FOLDER_UNUSED!r} if m in sys.modules]}}))\n")
