@@ -260,6 +260,28 @@ def test_folder_reads_each_prediction_once(tmp_path, monkeypatch):
     _same(copy.predict(sample), prediction)
 
 
+def test_folder_keys_first_then_decodes_the_hashed_bytes(tmp_path, monkeypatch):
+    """The runner may key a sample on the file's content before predicting it: still one read."""
+    from ggev_eval.io import identity
+
+    values = _image((9, 12), np.uint16)
+    io.write_png16(tmp_path / "000004_10.png", values)
+    method = FolderMethod(tmp_path)
+    sample = _kitti_sample("000004_10")
+    expected = identity.file_identity(tmp_path / "000004_10.png", content=True)
+    assert method.method_inputs(sample, content=True) == {"prediction": expected}
+
+    def no_read(path, *args, **kwargs):
+        raise AssertionError(f"{path} read a second time")
+
+    monkeypatch.setattr(identity, "read_identified", no_read)
+    monkeypatch.setattr(identity, "sha256_file", no_read)
+    _same(method.predict(sample), io.decode_kitti_prediction(values))
+    assert not method._reads  # nothing kept for a content key that was already given
+    with pytest.raises(AssertionError, match="read a second time"):
+        method.predict(sample)  # the kept bytes served one predict; the next one reads again
+
+
 
 def test_very_wide_files_go_to_opencv():
     image = _image((2, 70000), np.uint8, smooth=True)
