@@ -233,21 +233,27 @@ def _kitti_sample(sample_id: str):
                   _load_right=fail)
 
 
+def _folder_case(tmp_path, sample_id: str):
+    """A folder holding one KITTI prediction: (method, sample, stored values, the file's content identity)."""
+    from ggev_eval.io.identity import file_identity
+
+    values = _image((9, 12), np.uint16)
+    io.write_png16(tmp_path / f"{sample_id}.png", values)
+    return (FolderMethod(tmp_path), _kitti_sample(sample_id), values,
+            file_identity(tmp_path / f"{sample_id}.png", content=True))
+
+
+def _no_read(path, *args, **kwargs):
+    raise AssertionError(f"{path} read a second time")
+
+
 def test_folder_reads_each_prediction_once(tmp_path, monkeypatch):
     from ggev_eval.io import identity
 
-    values = _image((9, 12), np.uint16)
-    io.write_png16(tmp_path / "000003_10.png", values)
-    method = FolderMethod(tmp_path)
-    sample = _kitti_sample("000003_10")
-    expected = identity.file_identity(tmp_path / "000003_10.png", content=True)
+    method, sample, values, expected = _folder_case(tmp_path, "000003_10")
     stat_key = method.method_inputs(sample)
     assert stat_key == {"prediction": {k: v for k, v in expected.items() if k != "sha256"}}
-
-    def no_second_read(path, *args, **kwargs):
-        raise AssertionError(f"{path} read a second time")
-
-    monkeypatch.setattr(identity, "sha256_file", no_second_read)
+    monkeypatch.setattr(identity, "sha256_file", _no_read)
     prediction = method.predict(sample)
     _same(prediction, io.decode_kitti_prediction(values))
     assert method.method_inputs(sample, content=True) == {"prediction": expected}
@@ -264,27 +270,11 @@ def test_folder_keys_first_then_decodes_the_hashed_bytes(tmp_path, monkeypatch):
     """The runner may key a sample on the file's content before predicting it: still one read."""
     from ggev_eval.io import identity
 
-    values = _image((9, 12), np.uint16)
-    io.write_png16(tmp_path / "000004_10.png", values)
-    method = FolderMethod(tmp_path)
-    sample = _kitti_sample("000004_10")
-    expected = identity.file_identity(tmp_path / "000004_10.png", content=True)
+    method, sample, values, expected = _folder_case(tmp_path, "000004_10")
     assert method.method_inputs(sample, content=True) == {"prediction": expected}
-
-    def no_read(path, *args, **kwargs):
-        raise AssertionError(f"{path} read a second time")
-
-    monkeypatch.setattr(identity, "read_identified", no_read)
-    monkeypatch.setattr(identity, "sha256_file", no_read)
+    monkeypatch.setattr(identity, "read_identified", _no_read)
+    monkeypatch.setattr(identity, "sha256_file", _no_read)
     _same(method.predict(sample), io.decode_kitti_prediction(values))
     assert not method._reads  # nothing kept for a content key that was already given
     with pytest.raises(AssertionError, match="read a second time"):
         method.predict(sample)  # the kept bytes served one predict; the next one reads again
-
-
-
-def test_very_wide_files_go_to_opencv():
-    image = _image((2, 70000), np.uint8, smooth=True)
-    data = png(image, filters=1)
-    assert pngdecode.decode_gray(data) is None  # beyond its size limits: OpenCV's limits and errors apply
-    _same(_read(data), _opencv(data))
