@@ -126,7 +126,7 @@ def score_sample(entry: BenchmarkConfig, sample: Sample, prediction: np.ndarray)
     if scale != 1 and entry.upsample != "replicate":
         raise InputError(f"{entry.name}: {sample.id!r} has ground truth {scale}x finer than its images but the "
                          f"protocol entry does not say upsample = 'replicate'")
-    expected = tuple(n // scale for n in ground_truth.disparity.shape)
+    expected = tuple(n // scale for n in ground_truth.shape)
     if prediction.shape != expected:
         raise ValueError(
             f"{entry.name}: the prediction for {sample.id!r} is {prediction.shape[1]}x{prediction.shape[0]}, "

@@ -13,13 +13,14 @@ from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
+from ggev_eval.datasets.sparse import SparseGroundTruth
+
 #: The files a method may read for a prediction: the images, and ``calib`` (``meta``'s ``ndisp``). The
 #: other paths (ground truth, masks) are read by scoring only, so a corrected ground truth rescored keeps
 #: its cached predictions.
 PREDICTION_INPUTS = ("left", "right", "calib")
 
 
-@dataclass(frozen=True)
 class GroundTruth:
     """Ground-truth disparity at the dataset's evaluation resolution.
 
@@ -28,11 +29,70 @@ class GroundTruth:
     ``regions`` holds the other named pixel sets the layout provides, each bool (H, W): ``noc``
     (non-occluded), ``fg``/``bg`` (KITTI ``obj_map``), ``reflective`` (KITTI 2012) or user masks.
     ``occ`` and ``est`` are derived by the metric engine, never stored here.
+
+    Two forms of one value, each built from the other when first asked for and then kept: the dense arrays
+    above (what readers decode) and :attr:`sparse` (the valid pixels only: what the metric engine reads,
+    and what the ground-truth cache stores, so a cached ground truth is never expanded unless someone reads
+    the dense arrays). Read-only: the arrays must not be changed once it has been scored.
     """
 
-    disparity: np.ndarray
-    valid: np.ndarray
-    regions: Mapping[str, np.ndarray] = field(default_factory=dict)
+    __slots__ = ("_disparity", "_valid", "_regions", "_sparse")
+
+    def __init__(self, disparity: np.ndarray, valid: np.ndarray, regions: Mapping[str, np.ndarray] | None = None):
+        self._disparity, self._valid = disparity, valid
+        self._regions: Mapping[str, np.ndarray] | None = {} if regions is None else regions
+        self._sparse: SparseGroundTruth | None = None
+
+    @classmethod
+    def from_sparse(cls, sparse: SparseGroundTruth) -> "GroundTruth":
+        """A ground truth held in its sparse form (dense arrays built on first access)."""
+        gt = cls.__new__(cls)
+        gt._disparity = gt._valid = gt._regions = None
+        gt._sparse = sparse
+        return gt
+
+    def _dense(self) -> None:
+        self._disparity, self._valid, self._regions = self.sparse.dense()
+
+    @property
+    def disparity(self) -> np.ndarray:
+        if self._disparity is None:
+            self._dense()
+        return self._disparity
+
+    @property
+    def valid(self) -> np.ndarray:
+        if self._valid is None:
+            self._dense()
+        return self._valid
+
+    @property
+    def regions(self) -> Mapping[str, np.ndarray]:
+        if self._regions is None:
+            self._dense()
+        return self._regions
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """The (H, W) of the ground truth, without building the dense form."""
+        return self._sparse.shape if self._sparse is not None else np.shape(self._disparity)
+
+    @property
+    def sparse(self) -> SparseGroundTruth:
+        """The valid pixels (:class:`~ggev_eval.datasets.sparse.SparseGroundTruth`), built once."""
+        if self._sparse is None:
+            self._sparse = SparseGroundTruth.from_dense(self._disparity, self._valid, self._regions)
+        return self._sparse
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {name: getattr(self, name) for name in self.__slots__}
+
+    def __setstate__(self, state: Mapping[str, Any]) -> None:
+        for name in self.__slots__:
+            object.__setattr__(self, name, state[name])
+
+    def __repr__(self) -> str:
+        return f"GroundTruth(shape={self.shape}, regions={list(self.sparse.names if self._regions is None else self._regions)})"
 
 
 @dataclass(frozen=True)

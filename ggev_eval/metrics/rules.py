@@ -169,13 +169,15 @@ def quantize_kitti_png(disparity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     d = np.asarray(disparity, dtype=np.float32)
     with np.errstate(invalid="ignore", over="ignore"):
-        keep = (d >= 0) & (d < np.inf)  # NaN compares False
+        keep = d >= 0
+        keep &= d < np.inf  # NaN compares False
         # Scaling by 256 and flooring are exact in float32 (a power of two; integers below 2^24).
-        code = np.floor(d * np.float32(256.0))
-    np.clip(code, np.float32(1.0), np.float32(65535.0), out=code)
+        code = np.multiply(d, np.float32(256.0))
+        np.floor(code, out=code)
+        np.clip(code, np.float32(1.0), np.float32(65535.0), out=code)
     code *= np.float32(1.0 / 256.0)
-    decoded = np.where(keep, code, np.float32(-1.0))
-    return decoded, keep
+    np.copyto(code, np.float32(-1.0), where=~keep)
+    return code, keep
 
 
 def upsample_prediction(disparity: np.ndarray, scale: int) -> np.ndarray:

@@ -16,7 +16,9 @@ from typing import Any
 import numpy as np
 
 from ggev_eval.datasets.base import GroundTruth
-from ggev_eval.metrics.fill import interpolate_background
+from ggev_eval.datasets.sparse import SparseGroundTruth
+from ggev_eval.datasets.sparse import as_image as _as_image
+from ggev_eval.metrics.fill import HoleRuns, fill_values, row_neighbours
 from ggev_eval.metrics.registry import EST, MetricKey, metric_info, metric_keys
 from ggev_eval.metrics.rules import (
     Convention,
@@ -152,57 +154,117 @@ def _plan(keys: Iterable[str]) -> dict[str, _Need]:
     return plan
 
 
-def _as_image(array: Any, what: str) -> np.ndarray:
-    a = np.asarray(array)
-    while a.ndim > 2 and a.shape[0] == 1:
-        a = a[0]
-    if a.ndim != 2:
-        raise ValueError(f"{what} must be an (H, W) disparity map, got shape {np.shape(array)}")
-    return a
-
-
-def _mask(ground_truth: GroundTruth, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        m = ground_truth.regions[name]
-    except KeyError:
-        have = ", ".join(sorted(ground_truth.regions)) or "none"
-        raise KeyError(f"region {name!r} is not provided by this ground truth (its masks: {have})") from None
-    m = np.asarray(m)
-    if m.shape != shape:
-        raise ValueError(f"region mask {name!r} has shape {m.shape}, the ground truth {shape}")
-    return m.astype(bool, copy=False)
-
-
-def _prepare_prediction(prediction: Any, gt_shape: tuple[int, ...], rules: ScoringRules, *, ndisp: float | None,
-                        isint: bool, scale: int, width: int) -> tuple[np.ndarray, np.ndarray]:
-    """The prediction as scored (float32, ground-truth resolution) and its original validity."""
-    pred = _as_image(prediction, "prediction").astype(np.float32, copy=False)
-    pred = upsample_prediction(pred, int(scale))
-    if pred.shape != gt_shape:
-        hint = "" if scale != 1 else " (pass scale= for a lower-resolution Middlebury prediction)"
-        raise ValueError(f"prediction shape {pred.shape} (after scale {scale}) does not match the ground truth "
-                         f"{gt_shape}{hint}")
+def _transform(values: np.ndarray, rules: ScoringRules, *, ndisp: float | None, isint: bool, scale: int,
+               width: int) -> tuple[np.ndarray, np.ndarray]:
+    """The pointwise prediction rules (quantisation, validity, clip, rounding) on float32 ``values`` of any
+    shape: ``(values as scored, original validity)``."""
+    est = None
     if rules.quantize == "kitti-png":
-        pred, _ = quantize_kitti_png(pred)
+        values, kept = quantize_kitti_png(values)
+        if rules.invalid_values == "kitti":
+            est = kept  # the round trip keeps exactly the values ``kitti`` calls valid (d >= 0, finite)
     with np.errstate(invalid="ignore"):
-        est = prediction_valid(pred, rules.invalid_values, width=width)
+        if est is None:
+            est = prediction_valid(values, rules.invalid_values, width=width)
         if rules.clip:
             if ndisp is None:
                 raise ValueError("these rules clip predictions to [0, scale * ndisp] but no ndisp was given")
             max_disp = np.float32(int(scale) * ndisp)
-            pred = np.where(est, np.clip(pred, np.float32(0), max_disp), pred)
+            values = np.where(est, np.clip(values, np.float32(0), max_disp), values)
         if rules.round_to_int and isint:
             # C round() of a non-negative float: half away from zero; exact in float64 for float32 input.
-            pred = np.where(est, np.floor(pred.astype(np.float64) + 0.5).astype(np.float32), pred)
-    if rules.invalid == "interpolate" and not est.all():
-        pred = interpolate_background(pred, est)
-    return pred, est
+            values = np.where(est, np.floor(values.astype(np.float64) + 0.5).astype(np.float32), values)
+    return values, est
+
+
+def _kitti_valid(flat: np.ndarray, at: np.ndarray | slice) -> np.ndarray:
+    """``prediction_valid(flat[at], "kitti")`` from the float32 bits: +0.0 up to the largest finite float, and
+    -0.0 (d >= 0 and finite). The PNG round trip keeps exactly these values, so quantisation changes nothing."""
+    bits = flat.view(np.uint32)[at]
+    return (bits <= np.uint32(0x7F7FFFFF)) | (bits == np.uint32(0x80000000))
+
+
+def _holes(flat: np.ndarray, rules: ScoringRules, width: int) -> np.ndarray:
+    """Flat indices of the pixels of the (upsampled) prediction that are invalid after quantisation."""
+    if rules.invalid_values == "kitti":
+        return np.flatnonzero(~_kitti_valid(flat, slice(None)))
+    with np.errstate(invalid="ignore"):
+        if rules.quantize == "kitti-png":
+            flat = quantize_kitti_png(flat)[0]
+        return np.flatnonzero(~prediction_valid(flat, rules.invalid_values, width=width))
+
+
+def _scored_prediction(prediction: Any, sparse: SparseGroundTruth, rules: ScoringRules, *, ndisp: float | None,
+                       isint: bool, scale: int, width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The prediction as scored at the ground truth's valid pixels (float32), their original validity and the
+    positions of the invalid ones (into the sparse arrays).
+
+    Every rule is pointwise except the KITTI hole filling, which reads whole rows: for ``interpolate`` only
+    the holes under ground truth are filled, from the source pixels
+    :func:`~ggev_eval.metrics.fill.interpolate_background` would use (found by a short walk along the row,
+    or from every hole of the frame when a run is long), so the result equals filling the frame first and
+    gathering after, without transforming or filling the frame.
+    """
+    pred = _as_image(prediction, "prediction").astype(np.float32, copy=False)
+    pred = upsample_prediction(pred, int(scale))
+    if pred.shape != sparse.shape:
+        hint = "" if scale != 1 else " (pass scale= for a lower-resolution Middlebury prediction)"
+        raise ValueError(f"prediction shape {pred.shape} (after scale {scale}) does not match the ground truth "
+                         f"{sparse.shape}{hint}")
+    flat = pred.reshape(-1)
+    options = {"ndisp": ndisp, "isint": isint, "scale": scale, "width": width}
+    values, est = _transform(np.take(flat, sparse.index), rules, **options)
+    holes = np.flatnonzero(~est)
+    if rules.invalid != "interpolate" or not holes.size:
+        return values, est, holes
+    where = sparse.index[holes]
+    if rules.invalid_values == "kitti":
+        def is_valid(at: np.ndarray) -> np.ndarray:
+            return _kitti_valid(flat, at)
+    else:
+        def is_valid(at: np.ndarray) -> np.ndarray:
+            return _transform(np.take(flat, at), rules, **options)[1]
+    sources = row_neighbours(is_valid, sparse.shape[1], where)
+    if sources is None:
+        sources = HoleRuns(sparse.shape, _holes(flat, rules, width)).sources(where)
+    first, second, kind = sources
+    # the sources are valid pixels: transformed as they would be in the frame
+    first_values = _transform(np.take(flat, first), rules, **options)[0]
+    second_values = _transform(np.take(flat, second), rules, **options)[0]
+    values[holes] = fill_values(first_values, second_values, kind)
+    return values, est, holes
+
+
+def _region_parts(sparse: SparseGroundTruth, need: _Need) -> list[tuple[str, int]]:
+    """``(ground-truth region, required bit value)`` for each part of a region other than ``all``/``est``."""
+    out = []
+    for part in need.parts:
+        if part in ("all", EST):
+            continue
+        name, value = part, 1
+        if part in ("noc", "occ"):
+            name, value = "noc", int(part == "noc")
+        elif part in ("fg", "bg") and part not in sparse.names:
+            other = "bg" if part == "fg" else "fg"
+            if other in sparse.names:
+                name, value = other, 0  # fg and bg are complements (KITTI obj_map)
+        if name not in sparse.names:
+            have = ", ".join(sorted(sparse.names)) or "none"
+            raise KeyError(f"region {name!r} is not provided by this ground truth (its masks: {have})")
+        out.append((name, value))
+    return out
 
 
 def image_statistics(prediction: Any, ground_truth: GroundTruth, keys: Iterable[str], rules: ScoringRules, *,
                      ndisp: float | None = None, isint: bool = False, scale: int = 1,
                      width: int | None = None) -> ImageStats:
     """Sufficient statistics of one prediction for every region the ``keys`` name.
+
+    Computed on the ground truth's valid pixels only (:attr:`GroundTruth.sparse`), since every region lies
+    inside them. Each pixel's region label packs the ground truth's region bits, ``est`` and the ``gt_max``
+    filter; region pixel counts come from the ground truth's own label counts (kept with it) corrected by
+    the prediction's holes, and the outcomes (|e| above a threshold, D1 outliers) are counted over the
+    pixels that have them only.
 
     Args:
         prediction: (H, W) disparity (leading singleton axes are dropped), at the ground truth's resolution,
@@ -219,103 +281,97 @@ def image_statistics(prediction: Any, ground_truth: GroundTruth, keys: Iterable[
         :class:`ImageStats` with a :class:`RegionStats` per region (and ``"all"``).
     """
     plan = _plan(keys)
-    gt = _as_image(ground_truth.disparity, "ground-truth disparity").astype(np.float32, copy=False)
-    shape = gt.shape
-    valid = np.asarray(ground_truth.valid)
-    if valid.shape != shape:
-        raise ValueError(f"ground-truth valid mask has shape {valid.shape}, the disparity {shape}")
-    pred, est = _prepare_prediction(prediction, shape, rules, ndisp=ndisp, isint=isint, scale=scale,
-                                    width=shape[1] if width is None else int(width))
+    sparse = ground_truth.sparse
+    gt = sparse.disparity
+    parts = {region: _region_parts(sparse, need) for region, need in plan.items()}
+    pred, est, holes = _scored_prediction(prediction, sparse, rules, ndisp=ndisp, isint=isint, scale=scale,
+                                   width=sparse.shape[1] if width is None else int(width))
 
-    all_mask = valid.astype(bool, copy=False)
-    if rules.gt_max is not None:
+    # --- region labels: the ground truth's region bits, then est, then the gt_max filter ------------------
+    if len(sparse.names) <= 8:
+        bit_of = {name: j for j, name in enumerate(sparse.names)}
+        base = sparse.labels
+    else:  # many masks: only the bits these keys read
+        used = sorted({name for p in parts.values() for name, _ in p}, key=sparse.names.index)
+        bit_of = {name: k for k, name in enumerate(used)}
+        base = np.zeros(sparse.count, dtype=np.uint8 if len(used) <= 8 else np.uint64)
+        for name, k in bit_of.items():
+            base |= sparse.region(name).astype(base.dtype) << base.dtype.type(k)
+    est_bit = len(bit_of)
+    gt_filter = rules.gt_max is not None
+    n_region_labels = 1 << (est_bit + 1 + gt_filter)
+    dtype = np.uint8 if n_region_labels <= 1 << 8 else np.uint16 if n_region_labels <= 1 << 16 else np.int64
+    if gt_filter:
         with np.errstate(invalid="ignore"):
-            all_mask = all_mask & (np.abs(gt) < np.float32(rules.gt_max))
+            keep = np.abs(gt) < np.float32(rules.gt_max)
+        base = base.astype(dtype) | np.left_shift(keep.view(np.uint8).astype(dtype, copy=False), dtype(est_bit + 1))
+        base_counts = np.bincount(base, minlength=n_region_labels)
+    elif len(sparse.names) <= 8:
+        base_counts = sparse.label_counts(n_region_labels)  # the ground truth's own, counted once
+    else:
+        base_counts = np.bincount(base, minlength=n_region_labels)
+    base = base.astype(dtype, copy=False)
+    est_value = dtype(1 << est_bit)
 
-    # --- region bits ------------------------------------------------------------------------------------
-    bits: list[np.ndarray] = [all_mask, est]  # bit 0: all, bit 1: est
-    bit_of: dict[str, int] = {}
-    conditions: dict[str, list[tuple[int, int]]] = {}
-    for region, need in plan.items():
-        cond = [(0, 1)]
-        for part in need.parts:
-            if part == "all":
-                continue
-            if part == EST:
-                cond.append((1, 1))
-                continue
-            name, value = part, 1
-            if part in ("noc", "occ"):
-                name, value = "noc", int(part == "noc")
-            elif part in ("fg", "bg") and part not in ground_truth.regions:
-                other = "bg" if part == "fg" else "fg"
-                if other in ground_truth.regions:
-                    name, value = other, 0  # fg and bg are complements (KITTI obj_map)
-            if name not in bit_of:
-                bit_of[name] = len(bits)
-                bits.append(_mask(ground_truth, name, shape))
-            cond.append((bit_of[name], value))
-        conditions[region] = cond
-    n_region_labels = 1 << len(bits)
-    thresholds = sorted({t for need in plan.values() for t in need.thresholds}, key=float)
-    want_d1 = any(need.d1 for need in plan.values())
-    n_d1 = 2 if want_d1 else 1
-    n_labels = n_region_labels * n_d1 * (len(thresholds) + 1)
-    dtype = np.uint8 if n_labels <= 1 << 8 else np.uint16 if n_labels <= 1 << 16 else np.int64
-    label = np.zeros(shape, dtype=dtype)
-    for i, b in enumerate(bits):
-        as_int = b.view(np.uint8) if b.dtype == bool and dtype == np.uint8 else b.astype(dtype)
-        np.bitwise_or(label, np.left_shift(as_int, dtype(i)), out=label)
-    want_values = any(need.sums or need.quantiles for need in plan.values())
-    region_label = label.copy() if want_values and n_labels > n_region_labels else label
+    def labels_of(at: np.ndarray) -> np.ndarray:
+        """The region labels of some pixels (positions into the sparse arrays)."""
+        return base[at] | np.left_shift(est[at].view(np.uint8).astype(dtype, copy=False), dtype(est_bit))
 
-    # --- per-pixel outcomes, packed above the region bits: label = region + R * (d1 + D * thresholds) ----
+    # Every pixel is estimated unless it is a hole: count the holes, the rest moves up by the est bit.
+    hole_counts = np.bincount(base[holes], minlength=n_region_labels)
+    region_counts = hole_counts.copy()
+    region_counts[est_value:] += (base_counts - hole_counts)[:n_region_labels - est_value]
+
+    # --- outcomes, counted where they occur: |e| above each threshold, D1 outliers ---------------------
     with np.errstate(invalid="ignore", over="ignore"):
-        abs_err = np.abs(pred - gt)
-    if thresholds:
-        above = np.zeros(shape, dtype=np.uint8)  # how many thresholds |e| exceeds (NaN compares False, as in C)
-        for t in thresholds:
-            np.add(above, np.greater(abs_err, np.float32(float(t))).view(np.uint8), out=above)
-        label += above.astype(dtype, copy=False) * dtype(n_region_labels * n_d1)
-    if want_d1:
-        candidates = abs_err > D1_ABS
-        candidates &= all_mask if rules.invalid == "interpolate" else all_mask & est  # only scored pixels
-        big = np.flatnonzero(candidates)
+        abs_err = np.abs(np.subtract(pred, gt, out=pred), out=pred)
+    thresholds = sorted({t for need in plan.values() for t in need.thresholds}, key=float)
+    above_counts = {t: np.bincount(labels_of(np.flatnonzero(abs_err > np.float32(float(t)))),
+                                   minlength=n_region_labels) for t in thresholds}  # NaN compares False, as in C
+    d1_counts = None
+    if any(need.d1 for need in plan.values()):
+        big = np.flatnonzero(abs_err > D1_ABS)
         with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = abs_err.ravel()[big].astype(np.float64) / np.abs(gt.ravel()[big]).astype(np.float64)
-        label.ravel()[big[ratio > D1_REL]] += dtype(n_region_labels)
-    counts = np.bincount(label.ravel(), minlength=n_labels)
-    counts = counts.reshape(len(thresholds) + 1, n_d1, n_region_labels)
+            ratio = abs_err[big].astype(np.float64) / np.abs(gt[big]).astype(np.float64)
+        d1_counts = np.bincount(labels_of(big[ratio > D1_REL]), minlength=n_region_labels)
+    want_values = any(need.sums or need.quantiles for need in plan.values())
     if want_values:
+        region_label = labels_of(slice(None))
         # Sums and quantiles read each region's |e| values; the KITTI devkit adds them column by column.
         if rules.arithmetic == "kitti-float32":
-            value_source, label_source = np.ascontiguousarray(abs_err.T), np.ascontiguousarray(region_label.T)
+            order = sparse.column_order
+            value_source, label_source = abs_err[order], region_label[order]
         else:
             value_source, label_source = abs_err, region_label
+        present = region_counts > 0
 
     # --- reduce to regions -----------------------------------------------------------------------------
     label_ids = np.arange(n_region_labels)
-    est_labels = ((label_ids >> 1) & 1) == 1
+    est_labels = ((label_ids >> est_bit) & 1) == 1
     scored_only_estimated = rules.invalid != "interpolate"
     out: dict[str, RegionStats] = {}
     for region, need in plan.items():
         sel = np.ones(n_region_labels, dtype=bool)
-        for bit, value in conditions[region]:
-            sel &= ((label_ids >> bit) & 1) == value
+        for name, value in parts[region]:
+            sel &= ((label_ids >> bit_of[name]) & 1) == value
+        if EST in need.parts:
+            sel &= est_labels
+        if gt_filter:
+            sel &= ((label_ids >> (est_bit + 1)) & 1) == 1
         scored_sel = sel & est_labels if scored_only_estimated else sel
-        pixels = int(counts[:, :, sel].sum())
-        estimated = int(counts[:, :, sel & est_labels].sum())
-        scored = int(counts[:, :, scored_sel].sum())
-        bad = {t: int(counts[j + 1:, :, scored_sel].sum()) for j, t in enumerate(thresholds)
-               if t in need.thresholds}
-        d1 = int(counts[:, 1, scored_sel].sum()) if need.d1 else None
+        pixels = int(region_counts[sel].sum())
+        estimated = int(region_counts[sel & est_labels].sum())
+        scored = int(region_counts[scored_sel].sum())
+        bad = {t: int(above_counts[t][scored_sel].sum()) for t in thresholds if t in need.thresholds}
+        d1 = int(d1_counts[scored_sel].sum()) if need.d1 else None
         s_abs = s_sq = 0.0
         s_f32 = None
         quantiles: dict[str, float] = {}
         if need.sums or need.quantiles:
-            lut = np.zeros(n_region_labels, dtype=bool)
-            lut[scored_sel] = True
-            scored_errors = value_source[np.take(lut, label_source)]  # in the devkit's loop order
+            if not (present & ~scored_sel).any():
+                scored_errors = value_source  # every pixel is scored (in the devkit's loop order)
+            else:
+                scored_errors = value_source[np.take(scored_sel, label_source)]
             if need.sums:
                 s_abs = float(np.sum(scored_errors, dtype=np.float64))
                 with np.errstate(over="ignore"):  # e^2 formed in float32: |e| > 1.8e19 is inf, as in the official code
