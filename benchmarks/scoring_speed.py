@@ -19,8 +19,8 @@ bytecode caching on, as an installed package does (``PYTHONDONTWRITEBYTECODE`` i
 ``stats_disp_{noc,occ}_0.txt`` must equal the CLI's numbers printed the devkit's way (``%f`` of the float32
 fractions); without ``--devkit`` a plain per-row Python implementation of the devkit's rules checks them
 (``--no-reference`` skips it). Then a breakdown says where the remaining time goes: start-up (interpreter and
-imports of an eval run), per-frame CPU of each stage on one thread (prediction decode, ground-truth decode or
-cache read, statistics), and the rest of the wall time (hand-offs, result writing, idle cores).
+imports of an eval run), per-frame CPU of each stage on one thread (prediction decode, ground-truth decode and
+its sparse form or the cache read, statistics), and the rest of the wall time (hand-offs, result writing, idle cores).
 
 Building the devkit (KITTI 2015 ``devkit_scene_flow.zip`` from the KITTI scene-flow page; ``apt-get install
 libpng++-dev``), in its own folder, never in this repository. Two functions fall off their end without a
@@ -237,7 +237,12 @@ def run_devkit(binary: Path, data: Path) -> tuple[float, float, float | None]:
 
 
 def breakdown(data: Path, pred: Path, frames: int, gt_cache: Path) -> dict[str, float]:
-    """Per-frame CPU ms of each stage on one thread (process time), over up to 50 frames."""
+    """Per-frame CPU ms of each stage on one thread (process time), over up to 50 frames.
+
+    ``ground-truth sparse form`` is what a cold run adds to the decode (the valid pixels, their values and
+    region labels: what the cache stores and the engine scores); ``statistics`` scores the ground truth in
+    that form, as both a cold run (which builds it once) and a warm one (which reads it) do.
+    """
     env = child_env(GGEV_CACHE=str(gt_cache))
     code = f"""
 import json, time, dataclasses
@@ -251,10 +256,12 @@ reader = datasets.get_reader("kitti2015")
 samples = reader.list_samples(Path({str(data / 'dataset')!r}), "training")[:min({frames}, 50)]
 method = build_method("folder", {{"pred_dir": {str(pred)!r}}})
 cache = gtcache.GroundTruthCache()
-t = dict.fromkeys(["prediction decode", "ground-truth decode", "ground-truth cache read", "statistics"], 0.0)
+t = dict.fromkeys(["prediction decode", "ground-truth decode", "ground-truth sparse form", "ground-truth cache read",
+                   "statistics"], 0.0)
 for s in samples:
     c = time.process_time(); p = method.predict(s, None, None); t["prediction decode"] += time.process_time() - c
     c = time.process_time(); g = s.load_gt(); t["ground-truth decode"] += time.process_time() - c
+    c = time.process_time(); g.sparse; t["ground-truth sparse form"] += time.process_time() - c
     bound = cache.bind(s, reader.gt_cache_files)
     c = time.process_time(); bound.load_gt(); t["ground-truth cache read"] += time.process_time() - c
     fixed = dataclasses.replace(s, _load_gt=lambda g=g: g)
@@ -381,7 +388,8 @@ def main() -> int:
                   f"shared, so wall and CPU/(wall x cores) understate; the CPU column is still comparable")
         startup = startup_seconds()
         stages = breakdown(data, data / "pred", frames, tmp / "gt-0")
-        cold_cpu = stages["prediction decode"] + stages["ground-truth decode"] + stages["statistics"]
+        cold_cpu = (stages["prediction decode"] + stages["ground-truth decode"] + stages["ground-truth sparse form"]
+                    + stages["statistics"])
         warm_cpu = stages["prediction decode"] + stages["ground-truth cache read"] + stages["statistics"]
         print("where the time goes (CPU ms per frame on one thread):")
         for stage, ms in stages.items():

@@ -116,11 +116,39 @@ def test_entries_reproduce_the_ground_truth_exactly_or_are_not_written():
         assert all(np.array_equal(back.regions[k], regions[k]) for k in regions)
     with pytest.raises(gtcache.DamagedEntry):
         gtcache.decode(gtcache.encode(GroundTruth(disparity, valid, regions), header), {"key": "other"})
-    # a region is kept as it is, even outside the valid pixels; what the compact form cannot hold is not cached
-    outside = gtcache.decode(gtcache.encode(GroundTruth(disparity, valid, {"noc": ~valid}), header), header)
-    assert np.array_equal(outside.regions["noc"], ~valid)
+    # what the sparse form cannot hold is not cached: a region pixel outside the valid ones, a value on an
+    # invalid pixel (bitwise: -0.0 too), a non-bool mask
+    assert gtcache.encode(GroundTruth(disparity, valid, {"noc": ~valid}), header) is None
     assert gtcache.encode(GroundTruth(np.where(valid, disparity, np.float32(5)), valid, regions), header) is None
     assert gtcache.encode(GroundTruth(np.where(valid, disparity, np.float32(-0.0)), valid, regions), header) is None
+    assert gtcache.encode(GroundTruth(disparity, valid, {"noc": regions["noc"].astype(np.uint8)}), header) is None
+
+
+@pytest.mark.parametrize("shape, density", [((375, 1242), 0.47), ((5, 7), 0.0), ((5, 7), 1.0), ((1, 600), 0.01)])
+def test_a_warm_read_is_the_sparse_form_and_rebuilds_the_dense_arrays(shape, density):
+    """Index jumps beyond one byte (empty rows), no valid pixel, every pixel valid; the dense arrays rebuilt
+    on demand equal the decoded ones; the entry's checksum is zlib's CRC-32 of its payload."""
+    import zlib
+
+    rng = np.random.default_rng(5)
+    valid = rng.random(shape) < density
+    valid[: shape[0] // 3] = False if density < 1 else valid[: shape[0] // 3]
+    disparity = np.where(valid, rng.integers(1, 65535, shape).astype(np.float32) / np.float32(256), np.float32(0))
+    noc = valid & (rng.random(shape) > 0.1)
+    fg = valid & (rng.random(shape) > 0.8)
+    gt = GroundTruth(disparity.astype(np.float32), valid, {"noc": noc, "fg": fg, "bg": valid & ~fg})
+    header = {"key": "k", "files": {}}
+    entry = gtcache.encode(gt, header)
+    back = gtcache.decode(entry, header)
+    assert back.dense_arrays() is None  # nothing full-frame built by the read
+    sparse, ref = back.sparse, gt.sparse
+    assert sparse.shape == shape and sparse.names == ("noc", "fg", "bg")
+    assert np.array_equal(sparse.index, ref.index) and np.array_equal(sparse.labels, ref.labels)
+    assert sparse.disparity.tobytes() == ref.disparity.tobytes()
+    assert back.disparity.tobytes() == gt.disparity.tobytes() and np.array_equal(back.valid, valid)
+    assert all(np.array_equal(back.regions[k], gt.regions[k]) for k in ("noc", "fg", "bg"))
+    length = int.from_bytes(entry[8:12], "little")
+    assert json.loads(entry[12:12 + length])["crc32"] == zlib.crc32(entry[12 + length:])
 
 
 def test_cli_no_gt_cache_keeps_nothing(kitti_root: Path, cache: Path, tmp_path: Path):
@@ -152,3 +180,22 @@ def test_a_file_changed_while_it_is_decoded_leaves_no_entry(kitti_root: Path, ca
     bound = store.bind(dataclasses.replace(sample, _load_gt=touching), ("gt", "noc", "obj_map"))
     bound.load_gt()
     assert store.counts()["uncached"] == 1 and not gtcache.entry_files(cache)
+
+
+def test_a_files_identity_is_file_identity_with_its_folder_resolved_once(tmp_path: Path, monkeypatch):
+    """The cache resolves each ground-truth folder once per run; the identity (the key) stays file_identity's,
+    for linked folders, linked files and relative paths."""
+    import os
+
+    from ggev_eval.io.identity import file_identity
+
+    (tmp_path / "real").mkdir()
+    (tmp_path / "real" / "a.png").write_bytes(b"a")
+    os.symlink(tmp_path / "real", tmp_path / "linked")
+    os.symlink(tmp_path / "real" / "a.png", tmp_path / "real" / "b.png")
+    monkeypatch.chdir(tmp_path)
+    store = gtcache.GroundTruthCache(root=tmp_path / "gt")
+    for path in ("linked/a.png", "linked/b.png", tmp_path / "real" / "a.png", "real/b.png", "linked/a.png"):
+        assert store._identity(path) == file_identity(path), path
+    with pytest.raises(Exception, match="no such file"):
+        store._identity("linked/missing.png")

@@ -72,6 +72,12 @@ class GroundTruth:
             self._dense()
         return self._regions
 
+    def dense_arrays(self) -> tuple[np.ndarray, np.ndarray, Mapping[str, np.ndarray]] | None:
+        """``(disparity, valid, regions)`` as given, or ``None`` for one built from its sparse form."""
+        if self._disparity is None or self._valid is None:
+            return None
+        return self._disparity, self._valid, self._regions
+
     @property
     def shape(self) -> tuple[int, ...]:
         """The (H, W) of the ground truth, without building the dense form."""

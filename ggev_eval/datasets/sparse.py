@@ -105,9 +105,19 @@ class SparseGroundTruth:
         return disparity.reshape(self.shape), valid.reshape(self.shape), regions
 
     def label_counts(self, size: int) -> np.ndarray:
-        """``np.bincount(labels)`` padded to ``size`` (at least ``2 ** len(names)``), counted once."""
+        """``np.bincount(labels)`` padded to ``size`` (at least ``2 ** len(names)``, at most 8 names), counted once."""
         counts = self._label_counts
         return np.concatenate([counts, np.zeros(size - counts.size, dtype=counts.dtype)])
+
+    def region_counts(self) -> dict[str, int]:
+        """Pixels of each region (within the valid ones), from the label counts."""
+        if len(self.names) > 8:
+            one = self.labels.dtype.type(1)
+            return {name: int(np.count_nonzero(self.labels & (one << self.labels.dtype.type(bit))))
+                    for bit, name in enumerate(self.names)}
+        counts = self._label_counts
+        labels = np.arange(counts.size)
+        return {name: int(counts[(labels >> bit) & 1 == 1].sum()) for bit, name in enumerate(self.names)}
 
     @cached_property
     def _label_counts(self) -> np.ndarray:
