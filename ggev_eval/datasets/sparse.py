@@ -76,14 +76,15 @@ class SparseGroundTruth:
         index = np.flatnonzero(valid)
         names = tuple(regions)
         dtype = label_dtype(len(names))
-        labels = np.zeros(index.size, dtype=dtype)
+        frame = np.zeros(shape, dtype=dtype)  # packed at full resolution (byte ops), gathered once
         for bit, name in enumerate(names):
             mask = np.asarray(regions[name])
             if mask.shape != shape:
                 raise ValueError(f"region mask {name!r} has shape {mask.shape}, the ground truth {shape}")
-            inside = np.take(mask.ravel(), index).astype(bool, copy=False)
-            labels |= np.left_shift(inside.view(np.uint8).astype(dtype, copy=False), dtype(bit))
-        return cls((int(shape[0]), int(shape[1])), index, np.take(d.ravel(), index), labels, names)
+            as_bits = mask.astype(bool, copy=False).view(np.uint8).astype(dtype, copy=False)
+            np.bitwise_or(frame, np.left_shift(as_bits, dtype(bit)), out=frame)
+        labels = np.take(frame.reshape(-1), index)
+        return cls((int(shape[0]), int(shape[1])), index, np.take(d.reshape(-1), index), labels, names)
 
     def region(self, name: str) -> np.ndarray:
         """Bool over the valid pixels: which of them are in region ``name``."""

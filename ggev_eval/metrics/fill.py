@@ -62,23 +62,25 @@ def row_neighbours(is_valid: Callable[[np.ndarray], np.ndarray], width: int, hol
     :class:`HoleRuns`, which also knows the column pass).
     """
     column = holes % width
-    found = []
-    for direction, room in ((-1, column), (1, width - 1 - column)):
-        neighbour = np.full(holes.size, -1, dtype=holes.dtype)
-        todo = np.arange(holes.size)
-        for k in range(1, steps + 1):
-            todo = todo[room[todo] >= k]  # the others reached their row's end
-            if not todo.size:
-                break
-            at = holes[todo] + direction * k
-            ok = is_valid(at)
-            neighbour[todo[ok]] = at[ok]
-            todo = todo[~ok]
-        else:
-            if todo[room[todo] > steps].size:
-                return None
-        found.append(neighbour)
-    left, right = found
+    n = holes.size
+    # both walks at once: the first n walk left, the next n right
+    start = np.concatenate([holes, holes])
+    direction = np.repeat(np.array([-1, 1], dtype=holes.dtype), n)
+    room = np.concatenate([column, width - 1 - column])
+    found = np.full(2 * n, -1, dtype=holes.dtype)
+    todo = np.arange(2 * n)
+    for k in range(1, steps + 1):
+        todo = todo[room[todo] >= k]  # the others reached their row's end
+        if not todo.size:
+            break
+        at = start[todo] + direction[todo] * k
+        ok = is_valid(at)
+        found[todo[ok]] = at[ok]
+        todo = todo[~ok]
+    else:
+        if todo[room[todo] > steps].size:
+            return None
+    left, right = found[:n], found[n:]
     has_left, has_right = left >= 0, right >= 0
     if not (has_left | has_right).all():
         return None  # a whole invalid row: the column pass decides

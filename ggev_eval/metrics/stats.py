@@ -8,6 +8,7 @@ once. Only regions whose keys ask for error sums or quantiles gather their |e| v
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -255,6 +256,31 @@ def _region_parts(sparse: SparseGroundTruth, need: _Need) -> list[tuple[str, int
     return out
 
 
+@functools.lru_cache(maxsize=256)
+def _selections(regions: tuple[str, ...], parts: tuple[tuple[tuple[str, int], ...], ...], with_est: tuple[bool, ...],
+                bits: tuple[tuple[str, int], ...], gt_filter: bool,
+                scored_only_estimated: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which region label values each region holds (``(G, R)`` int64 0/1 rows), which of them are scored,
+    and which label values are estimated: one matrix product per count instead of a loop (kept per entry)."""
+    est_bit = len(bits)
+    label_ids = np.arange(1 << (est_bit + 1 + gt_filter))
+    bit_of = dict(bits)
+    est_labels = ((label_ids >> est_bit) & 1) == 1
+    sel = np.ones((len(regions), label_ids.size), dtype=bool)
+    for g, (region_parts, est) in enumerate(zip(parts, with_est)):
+        for name, value in region_parts:
+            sel[g] &= ((label_ids >> bit_of[name]) & 1) == value
+        if est:
+            sel[g] &= est_labels
+        if gt_filter:
+            sel[g] &= ((label_ids >> (est_bit + 1)) & 1) == 1
+    scored = sel & est_labels if scored_only_estimated else sel
+    out = sel.astype(np.int64), scored.astype(np.int64), est_labels.astype(np.int64)
+    for array in out:
+        array.flags.writeable = False  # shared by every call with these keys
+    return out
+
+
 def image_statistics(prediction: Any, ground_truth: GroundTruth, keys: Iterable[str], rules: ScoringRules, *,
                      ndisp: float | None = None, isint: bool = False, scale: int = 1,
                      width: int | None = None) -> ImageStats:
@@ -345,33 +371,26 @@ def image_statistics(prediction: Any, ground_truth: GroundTruth, keys: Iterable[
             value_source, label_source = abs_err, region_label
         present = region_counts > 0
 
-    # --- reduce to regions -----------------------------------------------------------------------------
-    label_ids = np.arange(n_region_labels)
-    est_labels = ((label_ids >> est_bit) & 1) == 1
-    scored_only_estimated = rules.invalid != "interpolate"
+    # --- reduce to regions: each region is a set of label values ------------------------------------------
+    sel, scored_sel, est_labels = _selections(tuple(plan), tuple(tuple(parts[r]) for r in plan),
+                                              tuple(EST in need.parts for need in plan.values()),
+                                              tuple(sorted(bit_of.items(), key=lambda kv: kv[1])), gt_filter,
+                                              rules.invalid != "interpolate")
+    pixels = (sel @ region_counts).tolist()
+    estimated = ((sel & est_labels) @ region_counts).tolist()
+    scored = (scored_sel @ region_counts).tolist()
+    bad_of = {t: (scored_sel @ above_counts[t]).tolist() for t in thresholds}
+    d1_of = (scored_sel @ d1_counts).tolist() if d1_counts is not None else None
     out: dict[str, RegionStats] = {}
-    for region, need in plan.items():
-        sel = np.ones(n_region_labels, dtype=bool)
-        for name, value in parts[region]:
-            sel &= ((label_ids >> bit_of[name]) & 1) == value
-        if EST in need.parts:
-            sel &= est_labels
-        if gt_filter:
-            sel &= ((label_ids >> (est_bit + 1)) & 1) == 1
-        scored_sel = sel & est_labels if scored_only_estimated else sel
-        pixels = int(region_counts[sel].sum())
-        estimated = int(region_counts[sel & est_labels].sum())
-        scored = int(region_counts[scored_sel].sum())
-        bad = {t: int(above_counts[t][scored_sel].sum()) for t in thresholds if t in need.thresholds}
-        d1 = int(d1_counts[scored_sel].sum()) if need.d1 else None
+    for g, (region, need) in enumerate(plan.items()):
         s_abs = s_sq = 0.0
         s_f32 = None
         quantiles: dict[str, float] = {}
         if need.sums or need.quantiles:
-            if not (present & ~scored_sel).any():
+            if not (present & ~scored_sel[g].astype(bool)).any():
                 scored_errors = value_source  # every pixel is scored (in the devkit's loop order)
             else:
-                scored_errors = value_source[np.take(scored_sel, label_source)]
+                scored_errors = value_source[np.take(scored_sel[g].astype(bool), label_source)]
             if need.sums:
                 s_abs = float(np.sum(scored_errors, dtype=np.float64))
                 with np.errstate(over="ignore"):  # e^2 formed in float32: |e| > 1.8e19 is inf, as in the official code
@@ -381,9 +400,10 @@ def image_statistics(prediction: Any, ground_truth: GroundTruth, keys: Iterable[
                     s_f32 = float(np.cumsum(scored_errors, dtype=np.float32)[-1]) if scored_errors.size else 0.0
             if need.quantiles:
                 quantiles = _quantiles(scored_errors, {q: need.quantiles[q] for q in sorted(need.quantiles)},
-                                       pixels=pixels, invalid_is_inf=rules.invalid == "bad")
-        out[region] = RegionStats(pixels=pixels, estimated=estimated, scored=scored, sum_abs=s_abs, sum_sq=s_sq,
-                                  bad=bad, d1=d1, quantiles=quantiles, sum_abs_f32=s_f32)
+                                       pixels=pixels[g], invalid_is_inf=rules.invalid == "bad")
+        out[region] = RegionStats(pixels=pixels[g], estimated=estimated[g], scored=scored[g], sum_abs=s_abs,
+                                  sum_sq=s_sq, bad={t: bad_of[t][g] for t in thresholds if t in need.thresholds},
+                                  d1=d1_of[g] if need.d1 else None, quantiles=quantiles, sum_abs_f32=s_f32)
     return ImageStats(invalid=rules.invalid, arithmetic=rules.arithmetic, regions=out)
 
 
