@@ -259,9 +259,10 @@ def _region_parts(sparse: SparseGroundTruth, need: _Need) -> list[tuple[str, int
 @functools.lru_cache(maxsize=256)
 def _selections(regions: tuple[str, ...], parts: tuple[tuple[tuple[str, int], ...], ...], with_est: tuple[bool, ...],
                 bits: tuple[tuple[str, int], ...], gt_filter: bool,
-                scored_only_estimated: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                scored_only_estimated: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[int, int]]]:
     """Which region label values each region holds (``(G, R)`` int64 0/1 rows), which of them are scored,
-    and which label values are estimated: one matrix product per count instead of a loop (kept per entry)."""
+    which label values are estimated (one matrix product per count instead of a loop; kept per entry), and
+    each region's scored set as label bits: ``(bits, values)`` with ``label & bits == values``."""
     est_bit = len(bits)
     label_ids = np.arange(1 << (est_bit + 1 + gt_filter))
     bit_of = dict(bits)
@@ -275,10 +276,20 @@ def _selections(regions: tuple[str, ...], parts: tuple[tuple[tuple[str, int], ..
         if gt_filter:
             sel[g] &= ((label_ids >> (est_bit + 1)) & 1) == 1
     scored = sel & est_labels if scored_only_estimated else sel
+    conjunctions = []
+    for region_parts, est in zip(parts, with_est):
+        required = [(bit_of[name], value) for name, value in region_parts]
+        required += [(est_bit, 1)] if est or scored_only_estimated else []
+        required += [(est_bit + 1, 1)] if gt_filter else []
+        wanted = dict(required)
+        if len(wanted) < len(set(required)):  # a bit required both set and clear: an empty region
+            conjunctions.append((0, 1))
+        else:
+            conjunctions.append((sum(1 << b for b in wanted), sum(v << b for b, v in wanted.items())))
     out = sel.astype(np.int64), scored.astype(np.int64), est_labels.astype(np.int64)
     for array in out:
         array.flags.writeable = False  # shared by every call with these keys
-    return out
+    return (*out, conjunctions)
 
 
 def image_statistics(prediction: Any, ground_truth: GroundTruth, keys: Iterable[str], rules: ScoringRules, *,
@@ -331,11 +342,7 @@ def image_statistics(prediction: Any, ground_truth: GroundTruth, keys: Iterable[
         with np.errstate(invalid="ignore"):
             keep = np.abs(gt) < np.float32(rules.gt_max)
         base = base.astype(dtype) | np.left_shift(keep.view(np.uint8).astype(dtype, copy=False), dtype(est_bit + 1))
-        base_counts = np.bincount(base, minlength=n_region_labels)
-    elif len(sparse.names) <= 8:
-        base_counts = sparse.label_counts(n_region_labels)  # the ground truth's own, counted once
-    else:
-        base_counts = np.bincount(base, minlength=n_region_labels)
+    own_counts = not gt_filter and len(sparse.names) <= 8  # the ground truth's own label counts apply
     base = base.astype(dtype, copy=False)
     est_value = dtype(1 << est_bit)
 
@@ -343,26 +350,42 @@ def image_statistics(prediction: Any, ground_truth: GroundTruth, keys: Iterable[
         """The region labels of some pixels (positions into the sparse arrays)."""
         return base[at] | np.left_shift(est[at].view(np.uint8).astype(dtype, copy=False), dtype(est_bit))
 
-    # Every pixel is estimated unless it is a hole: count the holes, the rest moves up by the est bit.
-    hole_counts = np.bincount(base[holes], minlength=n_region_labels)
-    region_counts = hole_counts.copy()
-    region_counts[est_value:] += (base_counts - hole_counts)[:n_region_labels - est_value]
-
-    # --- outcomes, counted where they occur: |e| above each threshold, D1 outliers ---------------------
     with np.errstate(invalid="ignore", over="ignore"):
         abs_err = np.abs(np.subtract(pred, gt, out=pred), out=pred)
     thresholds = sorted({t for need in plan.values() for t in need.thresholds}, key=float)
-    above_counts = {t: np.bincount(labels_of(np.flatnonzero(abs_err > np.float32(float(t)))),
-                                   minlength=n_region_labels) for t in thresholds}  # NaN compares False, as in C
+    want_values = any(need.sums or need.quantiles for need in plan.values())
+    above_counts: dict[str, np.ndarray] = {}
+    if thresholds or want_values:
+        # Every pixel's label is needed: one bincount of label + R * (how many thresholds |e| exceeds).
+        region_label = labels_of(slice(None))
+        if thresholds:
+            above = np.zeros(abs_err.size, dtype=np.uint8)  # NaN compares False, as in C
+            for t in thresholds:
+                np.add(above, np.greater(abs_err, np.float32(float(t))).view(np.uint8), out=above)
+            size = n_region_labels * (len(thresholds) + 1)
+            wide = np.uint8 if size <= 1 << 8 else np.uint16 if size <= 1 << 16 else np.int64
+            packed = region_label.astype(wide)
+            packed += above.astype(wide, copy=False) * wide(n_region_labels)
+            counts = np.bincount(packed, minlength=n_region_labels * (len(thresholds) + 1))
+            counts = counts.reshape(len(thresholds) + 1, n_region_labels)
+            above_counts = {t: counts[j + 1:].sum(axis=0) for j, t in enumerate(thresholds)}
+            region_counts = counts.sum(axis=0)
+        else:
+            region_counts = np.bincount(region_label, minlength=n_region_labels)
+    else:
+        # Every pixel is estimated unless it is a hole: count the holes, the rest moves up by the est bit.
+        base_counts = (sparse.label_counts(n_region_labels) if own_counts  # counted once per ground truth
+                       else np.bincount(base, minlength=n_region_labels))
+        hole_counts = np.bincount(base[holes], minlength=n_region_labels)
+        region_counts = hole_counts.copy()
+        region_counts[est_value:] += (base_counts - hole_counts)[:n_region_labels - est_value]
     d1_counts = None
-    if any(need.d1 for need in plan.values()):
+    if any(need.d1 for need in plan.values()):  # D1 outliers, counted where they occur
         big = np.flatnonzero(abs_err > D1_ABS)
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = abs_err[big].astype(np.float64) / np.abs(gt[big]).astype(np.float64)
         d1_counts = np.bincount(labels_of(big[ratio > D1_REL]), minlength=n_region_labels)
-    want_values = any(need.sums or need.quantiles for need in plan.values())
     if want_values:
-        region_label = labels_of(slice(None))
         # Sums and quantiles read each region's |e| values; the KITTI devkit adds them column by column.
         if rules.arithmetic == "kitti-float32":
             order = sparse.column_order
@@ -372,7 +395,7 @@ def image_statistics(prediction: Any, ground_truth: GroundTruth, keys: Iterable[
         present = region_counts > 0
 
     # --- reduce to regions: each region is a set of label values ------------------------------------------
-    sel, scored_sel, est_labels = _selections(tuple(plan), tuple(tuple(parts[r]) for r in plan),
+    sel, scored_sel, est_labels, conjunctions = _selections(tuple(plan), tuple(tuple(parts[r]) for r in plan),
                                               tuple(EST in need.parts for need in plan.values()),
                                               tuple(sorted(bit_of.items(), key=lambda kv: kv[1])), gt_filter,
                                               rules.invalid != "interpolate")
@@ -389,8 +412,9 @@ def image_statistics(prediction: Any, ground_truth: GroundTruth, keys: Iterable[
         if need.sums or need.quantiles:
             if not (present & ~scored_sel[g].astype(bool)).any():
                 scored_errors = value_source  # every pixel is scored (in the devkit's loop order)
-            else:
-                scored_errors = value_source[np.take(scored_sel[g].astype(bool), label_source)]
+            else:  # a region is a conjunction of label bits: (label & bits) == values
+                bits, values = conjunctions[g]
+                scored_errors = value_source[(label_source & dtype(bits)) == dtype(values)]
             if need.sums:
                 s_abs = float(np.sum(scored_errors, dtype=np.float64))
                 with np.errstate(over="ignore"):  # e^2 formed in float32: |e| > 1.8e19 is inf, as in the official code
