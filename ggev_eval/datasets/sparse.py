@@ -127,10 +127,14 @@ class SparseGroundTruth:
     @cached_property
     def column_order(self) -> np.ndarray:
         """Positions into the sparse arrays that visit the pixels column by column (the KITTI devkit's
-        ``for u { for v }`` loop order, ``arithmetic = "kitti-float32"``), built once per ground truth."""
+        ``for u { for v }`` loop order, ``arithmetic = "kitti-float32"``), built once per ground truth.
+
+        The row-major order already visits each column's pixels top to bottom, so a stable sort by column
+        (a radix sort of 16-bit columns) is the column-major order.
+        """
         height, width = self.shape
-        small = np.int32 if height * width < 2**31 else np.intp
-        rank = np.full(height * width, -1, dtype=small)
-        rank[self.index] = np.arange(self.index.size, dtype=small)
-        by_column = rank.reshape(height, width).T.ravel()
-        return by_column[by_column >= 0]
+        per_row = np.diff(np.searchsorted(self.index, np.arange(height + 1) * width))
+        columns = self.index - np.repeat(np.arange(height) * width, per_row)
+        if width <= 1 << 16:
+            columns = columns.astype(np.uint16)
+        return np.argsort(columns, kind="stable")
