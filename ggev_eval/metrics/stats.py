@@ -144,6 +144,14 @@ class _Need:
 
 
 def _plan(keys: Iterable[str]) -> dict[str, _Need]:
+    """Each region's needs (kept per key sequence: an entry scores every image with the same keys)."""
+    if isinstance(keys, str):
+        metric_keys(keys)  # the TypeError for one bare string
+    return _cached_plan(tuple(keys))
+
+
+@functools.lru_cache(maxsize=256)
+def _cached_plan(keys: tuple[str, ...]) -> dict[str, _Need]:
     plan: dict[str, _Need] = {"all": _Need(("all",))}
     for key in metric_keys(keys):
         need = plan.setdefault(key.region, _Need(key.regions))
@@ -230,30 +238,30 @@ def _scored_prediction(prediction: Any, sparse: SparseGroundTruth, rules: Scorin
         sources = HoleRuns(sparse.shape, _holes(flat, rules, width)).sources(where)
     first, second, kind = sources
     # the sources are valid pixels: transformed as they would be in the frame
-    first_values = _transform(np.take(flat, first), rules, **options)[0]
-    second_values = _transform(np.take(flat, second), rules, **options)[0]
-    values[holes] = fill_values(first_values, second_values, kind)
+    both = _transform(np.take(flat, np.concatenate([first, second])), rules, **options)[0]
+    values[holes] = fill_values(both[:first.size], both[first.size:], kind)
     return values, est, holes
 
 
-def _region_parts(sparse: SparseGroundTruth, need: _Need) -> list[tuple[str, int]]:
+@functools.lru_cache(maxsize=256)
+def _region_parts(parts: tuple[str, ...], names: tuple[str, ...]) -> tuple[tuple[str, int], ...]:
     """``(ground-truth region, required bit value)`` for each part of a region other than ``all``/``est``."""
     out = []
-    for part in need.parts:
+    for part in parts:
         if part in ("all", EST):
             continue
         name, value = part, 1
         if part in ("noc", "occ"):
             name, value = "noc", int(part == "noc")
-        elif part in ("fg", "bg") and part not in sparse.names:
+        elif part in ("fg", "bg") and part not in names:
             other = "bg" if part == "fg" else "fg"
-            if other in sparse.names:
+            if other in names:
                 name, value = other, 0  # fg and bg are complements (KITTI obj_map)
-        if name not in sparse.names:
-            have = ", ".join(sorted(sparse.names)) or "none"
+        if name not in names:
+            have = ", ".join(sorted(names)) or "none"
             raise KeyError(f"region {name!r} is not provided by this ground truth (its masks: {have})")
         out.append((name, value))
-    return out
+    return tuple(out)
 
 
 @functools.lru_cache(maxsize=256)
@@ -320,7 +328,7 @@ def image_statistics(prediction: Any, ground_truth: GroundTruth, keys: Iterable[
     plan = _plan(keys)
     sparse = ground_truth.sparse
     gt = sparse.disparity
-    parts = {region: _region_parts(sparse, need) for region, need in plan.items()}
+    parts = {region: _region_parts(tuple(need.parts), sparse.names) for region, need in plan.items()}
     pred, est, holes = _scored_prediction(prediction, sparse, rules, ndisp=ndisp, isint=isint, scale=scale,
                                    width=sparse.shape[1] if width is None else int(width))
 
@@ -395,7 +403,7 @@ def image_statistics(prediction: Any, ground_truth: GroundTruth, keys: Iterable[
         present = region_counts > 0
 
     # --- reduce to regions: each region is a set of label values ------------------------------------------
-    sel, scored_sel, est_labels, conjunctions = _selections(tuple(plan), tuple(tuple(parts[r]) for r in plan),
+    sel, scored_sel, est_labels, conjunctions = _selections(tuple(plan), tuple(parts[r] for r in plan),
                                               tuple(EST in need.parts for need in plan.values()),
                                               tuple(sorted(bit_of.items(), key=lambda kv: kv[1])), gt_filter,
                                               rules.invalid != "interpolate")
