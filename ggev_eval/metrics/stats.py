@@ -1,10 +1,11 @@
-"""Per-image sufficient statistics: exact counts and sums per requested region, in one pass over the image.
+"""Per-image sufficient statistics: exact counts and sums per requested region, over the valid pixels only.
 
-Every pixel gets a small integer label that packs its region bits (``all``, ``noc``, each named mask,
-``est``) and its outcomes (how many requested thresholds its |e| exceeds, whether it is a D1 outlier); one
-``np.bincount`` over the labels then yields every region's pixel, estimate, bad-pixel and outlier counts at
-once. Only regions whose keys ask for error sums or quantiles gather their |e| values (once per region).
-"""
+Every region lies inside the ground truth's valid pixels, so the engine reads the ground truth's sparse form
+(:class:`~ggev_eval.datasets.sparse.SparseGroundTruth`: their indices, values and region labels) and the
+prediction at those pixels. Each pixel's label packs its region bits (each named mask, ``est``, the
+``gt_max`` filter); ``np.bincount`` over the labels (with how many requested thresholds |e| exceeds packed
+above them) yields every region's pixel, estimate and bad-pixel counts at once, and one over the D1
+outliers their counts. Only regions whose keys ask for error sums or quantiles gather their |e| values."""
 
 from __future__ import annotations
 
@@ -307,9 +308,9 @@ def image_statistics(prediction: Any, ground_truth: GroundTruth, keys: Iterable[
 
     Computed on the ground truth's valid pixels only (:attr:`GroundTruth.sparse`), since every region lies
     inside them. Each pixel's region label packs the ground truth's region bits, ``est`` and the ``gt_max``
-    filter; region pixel counts come from the ground truth's own label counts (kept with it) corrected by
-    the prediction's holes, and the outcomes (|e| above a threshold, D1 outliers) are counted over the
-    pixels that have them only.
+    filter. Where no threshold or sum is asked for (KITTI 2015's D1 keys), region pixel counts are the ground
+    truth's own label counts (kept with it) corrected by the prediction's holes; D1 outliers are counted
+    where they occur.
 
     Args:
         prediction: (H, W) disparity (leading singleton axes are dropped), at the ground truth's resolution,
