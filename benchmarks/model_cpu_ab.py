@@ -18,6 +18,10 @@ Variants (comma-separated ``--variants``; the first is the baseline):
 - ``fast-winograd-depth``: ``deploy()`` plus Winograd 3x3 convolutions in the Depth Anything DPT head;
 - ``fast-bf16``: ``deploy()`` under bf16 autocast (``ggev.predict(precision="bf16")``).
 
+The fast form's heap policy (:mod:`ggev.heap`) is process-wide: once a deployed variant has run, every
+variant of this process (the faithful one too) allocates from the retained heap, so its share is not
+visible here; ``benchmarks/model_speed.py --modes fast-no-retain-heap,fast`` (a process per mode) shows it.
+
 Usage::
 
     OMP_NUM_THREADS=1 python benchmarks/model_cpu_ab.py --height 192 --width 320 --rounds 7 \\

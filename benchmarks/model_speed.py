@@ -41,13 +41,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-#: mode name -> (deploy?, precision override or None for --precision)
+#: mode name -> (deploy() options or None for the faithful form, precision override or None for --precision)
 MODES = {
-    "faithful": (False, None),
-    "fast": (True, None),
-    "fast-bf16": (True, "bf16"),
-    "fast-fp16": (True, "fp16"),
-    "faithful-bf16": (False, "bf16"),
+    "faithful": (None, None),
+    "fast": ({}, None),
+    "fast-bf16": ({}, "bf16"),
+    "fast-fp16": ({}, "fp16"),
+    "faithful-bf16": (None, "bf16"),
+    # the fast form with glibc's malloc left as it is (ggev.heap): the allocator policy's share
+    "fast-no-retain-heap": ({"retain_heap": False}, None),
 }
 NETWORKS = ("ggev", "rtigev")
 #: Modes each network has (RT-IGEV has no deployed form).
@@ -77,8 +79,8 @@ def worker(args: argparse.Namespace) -> dict:
         from ggev.testing import reference_state_dict
 
         model = ggev.load(reference_state_dict(args.encoder), device=device)
-    if deploy:
-        model.deploy()
+    if deploy is not None:
+        model.deploy(**deploy)
     left, right = textured_pair(args.height, args.width)
     left, right = left.to(device), right.to(device)
 

@@ -380,7 +380,7 @@ def fold_batchnorms(root: nn.Module) -> None:
 
 
 @torch.no_grad()
-def deploy(model: nn.Module, *, channels_last: bool = False, winograd: bool = True) -> nn.Module:
+def deploy(model: nn.Module, *, channels_last: bool = False, winograd: bool = True, retain_heap: bool = True) -> nn.Module:
     """Turn a loaded :class:`ggev.GGEV` into its fast inference form, in place; returns it (eval mode).
 
     Args:
@@ -389,6 +389,9 @@ def deploy(model: nn.Module, *, channels_last: bool = False, winograd: bool = Tr
             with oneDNN fp32 on CPU, so off by default; worth trying with CUDA half precision).
         winograd: run the stereo stages' 3x3 stride-1 convolutions by NNPACK's Winograd kernels on
             CPU in float32 (:func:`use_winograd`; elsewhere they take the usual path).
+        retain_heap: from the first CPU forward on, keep freed memory in glibc's heap instead of
+            returning it to the OS (:func:`ggev.heap.retain_freed_memory`: process-wide, the resident
+            size stays at its high-water mark; no effect on the arithmetic).
     """
     if getattr(model, "deployed", False):
         return model
@@ -405,6 +408,7 @@ def deploy(model: nn.Module, *, channels_last: bool = False, winograd: bool = Tr
     model.geometry_sampler = LinearGeometrySampler
     model.update_block.gru = FusedSelectiveConvGRU(model.update_block.gru)
     model.skip_unused_masks = True
+    model.retain_heap = retain_heap
     model.depth_anything.set_fast(True)
     # NHWC suits oneDNN's depthwise kernels: the MobileNetV2 encoder runs ~1.7x faster on CPU.
     model.feature.to(memory_format=torch.channels_last)

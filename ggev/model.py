@@ -144,6 +144,8 @@ class GGEV(nn.Module):
         self.geometry_sampler = GeometrySampler
         #: Skip the upsampling features of GRU steps that are not upsampled (set by deploy; exact).
         self.skip_unused_masks = False
+        #: Keep freed CPU memory in the heap during forwards (set by deploy; :mod:`ggev.heap`).
+        self.retain_heap = False
         self.deployed = False
 
     def train(self, mode: bool = True) -> "GGEV":
@@ -214,11 +216,17 @@ class GGEV(nn.Module):
             if upsampled:
                 yield self.upsample_refined(disparity, mask_features, encoded.upsample_feature)
 
-    def deploy(self, *, channels_last: bool = False, winograd: bool = True) -> "GGEV":
+    def deploy(self, *, channels_last: bool = False, winograd: bool = True, retain_heap: bool = True) -> "GGEV":
         """Switch to the fast inference form in place (see :func:`ggev.deploy.deploy`); returns ``self``."""
         from ggev.deploy import deploy
 
-        return deploy(self, channels_last=channels_last, winograd=winograd)
+        return deploy(self, channels_last=channels_last, winograd=winograd, retain_heap=retain_heap)
+
+    def _prepare_memory(self, images: torch.Tensor) -> None:
+        if self.retain_heap and images.device.type == "cpu":
+            from ggev.heap import retain_freed_memory
+
+            retain_freed_memory()
 
     # -- entry points -----------------------------------------------------------------------------
 
@@ -226,6 +234,7 @@ class GGEV(nn.Module):
         """Final full-resolution disparity ``(B, 1, H, W)`` after ``iters`` GRU steps (official test mode)."""
         check_inputs(left, right)
         _check_iters(iters)
+        self._prepare_memory(left)
         encoded = self.encode(left, right, with_depth=False)
         geometry, disparity = self.initial_disparity(encoded)
         *_, final = self.refine(encoded, geometry, disparity, iters, every=False)
@@ -235,6 +244,7 @@ class GGEV(nn.Module):
         """Upsampled initial disparity, every iteration's disparity and the depth (official training mode)."""
         check_inputs(left, right)
         _check_iters(iters)
+        self._prepare_memory(left)
         encoded = self.encode(left, right)
         geometry, disparity = self.initial_disparity(encoded)
         init_disp = self.upsample_initial(disparity, encoded)

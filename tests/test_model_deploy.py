@@ -305,3 +305,33 @@ def test_deployed_model_uses_the_linear_geometry_lookup(deployed, faithful) -> N
 
     assert deployed.geometry_sampler is LinearGeometrySampler
     assert faithful.geometry_sampler is GeometrySampler  # the faithful form keeps grid_sample
+
+
+def test_only_the_deployed_form_asks_for_heap_retention(monkeypatch, deployed, faithful) -> None:
+    import ggev.heap
+
+    calls = []
+    monkeypatch.setattr(ggev.heap, "retain_freed_memory", lambda: calls.append(1) or True)
+    left, right = _textured(128, 160)
+    with torch.no_grad():
+        faithful(left, right, iters=1)
+        assert calls == [] and not faithful.retain_heap
+        deployed(left, right, iters=1)
+        assert calls == [1] and deployed.retain_heap
+        deployed.forward_all(left, right, iters=1)
+        assert calls == [1, 1]
+    kept = reference_model().deploy(retain_heap=False)
+    with torch.no_grad():
+        kept(left, right, iters=1)
+    assert calls == [1, 1] and not kept.retain_heap
+
+
+def test_heap_retention_switches_glibc_once() -> None:
+    """Process-wide (as in a deployed run): later tests only keep their freed memory mapped."""
+    import ggev.heap
+
+    if ggev.heap._glibc() is None:
+        assert ggev.heap.retain_freed_memory() is False and not ggev.heap.retaining()
+        return
+    assert ggev.heap.retain_freed_memory() is True and ggev.heap.retaining()
+    assert ggev.heap.retain_freed_memory() is True  # idempotent
