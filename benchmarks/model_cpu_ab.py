@@ -16,6 +16,7 @@ Variants (comma-separated ``--variants``; the first is the baseline):
 - ``fast-channels-last``: ``deploy(channels_last=True)``;
 - ``fast-grid-sampler``: ``deploy()`` with the faithful grid_sample geometry lookup put back;
 - ``fast-winograd-depth``: ``deploy()`` plus Winograd 3x3 convolutions in the Depth Anything DPT head;
+- ``fast-mkl-linear``: ``deploy(onednn_linear=False)`` (the ViT linears by MKL's addmm, as on AVX2 CPUs);
 - ``fast-bf16``: ``deploy()`` under bf16 autocast (``ggev.predict(precision="bf16")``).
 
 The fast form's heap policy (:mod:`ggev.heap`) is process-wide: once a deployed variant has run, every
@@ -72,6 +73,7 @@ VARIANTS = {
     "fast-channels-last": (_fast(channels_last=True), "fp32"),
     "fast-grid-sampler": (_fast_then(_grid_sampler), "fp32"),
     "fast-winograd-depth": (_fast_then(_winograd_depth), "fp32"),
+    "fast-mkl-linear": (_fast(onednn_linear=False), "fp32"),
     "fast-bf16": (_fast(), "bf16"),
 }
 

@@ -44,8 +44,9 @@ from ggev.volume import LinearGeometrySampler, groupwise_correlation_volume
 
 #: Revision of the deployed form's arithmetic, part of a fast run's method provenance (so its cache
 #: fingerprint): bumped whenever the form's rounding changes, so cached fast predictions recompute.
-#: 2: Winograd 3x3 convolutions and the linear geometry lookup.
-FAST_FORM = 2
+#: 2: Winograd 3x3 convolutions and the linear geometry lookup. 3: oneDNN ViT linears where the CPU
+#: prefers them; the CPU-dependent choices in force are named by :func:`fast_kernels` beside it.
+FAST_FORM = 3
 
 _CONVS = (nn.Conv2d, nn.Conv3d, nn.ConvTranspose2d, nn.ConvTranspose3d)
 _NORMS = (nn.BatchNorm2d, nn.BatchNorm3d)
@@ -342,6 +343,83 @@ def use_winograd(root: nn.Module) -> int:
     return swapped
 
 
+def onednn_linear_preferred() -> bool:
+    """Whether the ViT's linears should run by oneDNN with prepacked weights on this CPU.
+
+    Measured on an AVX-512 EPYC (Zen 4): 0.80-0.86x of MKL's addmm at the ViT-S shapes with 1 thread,
+    0.55-0.72x with 2; on the earlier AVX2 EPYC oneDNN (then as 1x1 convolutions) was 1.1-2.3x slower,
+    so it is chosen only where torch's CPU kernels run at AVX-512 (or above).
+    """
+    capability = getattr(torch.backends.cpu, "get_cpu_capability", lambda: "")()
+    return (capability.startswith("AVX512") or capability.startswith("AMX")) and torch.backends.mkldnn.is_available() \
+        and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+
+
+def fast_kernels(device: torch.device | str = "cpu") -> list[str]:
+    """The CPU-dependent kernel choices a model deployed on ``device`` runs with (part of a fast run's
+    provenance, so a prediction made with other kernels, hence other rounding, is not reused)."""
+    if torch.device(device).type != "cpu":
+        return []
+    return [name for name, used in (("winograd", winograd_available()), ("onednn-linear", onednn_linear_preferred())) if used]
+
+
+class OneDNNLinear(nn.Module):
+    """An ``nn.Linear`` (optionally followed by GELU) run by oneDNN with its weight prepacked once.
+
+    Plain float32 CPU inputs only; anything else (autocast, CUDA) takes ``F.linear`` with the same weight.
+    """
+
+    def __init__(self, linear: nn.Linear, activation: str = "none") -> None:
+        super().__init__()
+        if activation not in ("none", "gelu"):
+            raise ValueError(f"unsupported activation {activation!r}")
+        self.weight, self.bias = linear.weight, linear.bias
+        self.activation = activation
+        # not a buffer: an opaque oneDNN tensor, packed from the weight at the first CPU call, never saved,
+        # copied or moved (copies and pickles repack)
+        self._packed: torch.Tensor | None = None
+
+    def __getstate__(self) -> dict:
+        return {**super().__getstate__(), "_packed": None}
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if _winograd_applies(x, self.weight):
+            if self._packed is None:
+                self._packed = torch.ops.mkldnn._reorder_linear_weight(self.weight.detach(), None)
+            return torch.ops.mkldnn._linear_pointwise(x, self._packed, self.bias, self.activation, [],
+                                                      "none" if self.activation == "gelu" else "")
+        y = F.linear(x, self.weight, self.bias)
+        return F.gelu(y) if self.activation == "gelu" else y
+
+
+class FusedMlp(nn.Module):
+    """:class:`ggev.depth.vit.Mlp` with GELU fused into the first oneDNN linear."""
+
+    def __init__(self, mlp: nn.Module) -> None:
+        super().__init__()
+        self.fc1 = OneDNNLinear(mlp.fc1, "gelu")
+        self.fc2 = OneDNNLinear(mlp.fc2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc2(self.fc1(x))
+
+
+def use_onednn_linear(vit: nn.Module) -> int:
+    """Run every attention and MLP linear of a DINOv2 ViT by :class:`OneDNNLinear`, in place; returns how many."""
+    from ggev.depth.vit import Attention, Mlp
+
+    swapped = 0
+    for module in list(vit.modules()):
+        if isinstance(module, Attention):
+            module.qkv, module.proj = OneDNNLinear(module.qkv), OneDNNLinear(module.proj)
+            swapped += 2
+        for name, child in list(module.named_children()):
+            if isinstance(child, Mlp):
+                setattr(module, name, FusedMlp(child))
+                swapped += 2
+    return swapped
+
+
 def _fold_sequential(sequence: nn.Sequential) -> None:
     """Fold every (conv, BN) and (BN, 1x1 conv) pair of a Sequential, leaving Identity behind."""
     for index in range(len(sequence) - 1):
@@ -380,7 +458,8 @@ def fold_batchnorms(root: nn.Module) -> None:
 
 
 @torch.no_grad()
-def deploy(model: nn.Module, *, channels_last: bool = False, winograd: bool = True, retain_heap: bool = True) -> nn.Module:
+def deploy(model: nn.Module, *, channels_last: bool = False, winograd: bool = True, retain_heap: bool = True,
+           onednn_linear: bool | None = None) -> nn.Module:
     """Turn a loaded :class:`ggev.GGEV` into its fast inference form, in place; returns it (eval mode).
 
     Args:
@@ -392,6 +471,9 @@ def deploy(model: nn.Module, *, channels_last: bool = False, winograd: bool = Tr
         retain_heap: from the first CPU forward on, keep freed memory in glibc's heap instead of
             returning it to the OS (:func:`ggev.heap.retain_freed_memory`: process-wide, the resident
             size stays at its high-water mark; no effect on the arithmetic).
+        onednn_linear: run the depth branch's ViT linears by oneDNN with prepacked weights
+            (:class:`OneDNNLinear`); None (default) decides by the CPU (:func:`onednn_linear_preferred`).
+            Only for a model on CPU; its rounding differs from MKL's (~1e-5 on the depth features).
     """
     if getattr(model, "deployed", False):
         return model
@@ -415,6 +497,11 @@ def deploy(model: nn.Module, *, channels_last: bool = False, winograd: bool = Tr
     if channels_last:
         for stage in (model.update_block, model.hnet, model.sam, model.spx_2_gru, model.spx_gru):
             stage.to(memory_format=torch.channels_last)
+    on_cpu = next(model.parameters()).device.type == "cpu"
+    if onednn_linear is None:
+        onednn_linear = on_cpu and onednn_linear_preferred()
+    if onednn_linear:
+        use_onednn_linear(model.depth_anything.pretrained)
     if winograd:
         for name, stage in model.named_children():
             if name not in ("depth_anything", "feature"):

@@ -216,11 +216,13 @@ class GGEV(nn.Module):
             if upsampled:
                 yield self.upsample_refined(disparity, mask_features, encoded.upsample_feature)
 
-    def deploy(self, *, channels_last: bool = False, winograd: bool = True, retain_heap: bool = True) -> "GGEV":
+    def deploy(self, *, channels_last: bool = False, winograd: bool = True, retain_heap: bool = True,
+               onednn_linear: bool | None = None) -> "GGEV":
         """Switch to the fast inference form in place (see :func:`ggev.deploy.deploy`); returns ``self``."""
         from ggev.deploy import deploy
 
-        return deploy(self, channels_last=channels_last, winograd=winograd, retain_heap=retain_heap)
+        return deploy(self, channels_last=channels_last, winograd=winograd, retain_heap=retain_heap,
+                      onednn_linear=onednn_linear)
 
     def _prepare_memory(self, images: torch.Tensor) -> None:
         if self.retain_heap and images.device.type == "cpu":

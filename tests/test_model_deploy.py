@@ -335,3 +335,46 @@ def test_heap_retention_switches_glibc_once() -> None:
         return
     assert ggev.heap.retain_freed_memory() is True and ggev.heap.retaining()
     assert ggev.heap.retain_freed_memory() is True  # idempotent
+
+
+needs_onednn_linear = pytest.mark.skipif(not hasattr(torch.ops.mkldnn, "_linear_pointwise") or not torch.backends.mkldnn.is_available(),
+                                         reason="this torch build has no oneDNN linear")
+
+
+@needs_onednn_linear
+@pytest.mark.parametrize("activation", ["none", "gelu"])
+@torch.no_grad()
+def test_onednn_linear_equals_the_linear(activation) -> None:
+    import copy as copy_module
+
+    from ggev.deploy import OneDNNLinear
+
+    torch.manual_seed(7)
+    linear = nn.Linear(24, 40)
+    x = torch.randn(1, 37, 24)
+    expected = linear(x) if activation == "none" else torch.nn.functional.gelu(linear(x))
+    fast = OneDNNLinear(linear, activation)
+    torch.testing.assert_close(fast(x), expected, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(copy_module.deepcopy(fast)(x[:, :5]), expected[:, :5], rtol=1e-5, atol=1e-5)
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # autocast takes F.linear (bf16)
+        assert fast(x).dtype == torch.bfloat16
+    with pytest.raises(ValueError, match="activation"):
+        OneDNNLinear(linear, "relu")
+
+
+@needs_onednn_linear
+def test_deploy_runs_the_vit_linears_by_onednn_where_the_cpu_prefers_it(faithful) -> None:
+    from ggev.deploy import FusedMlp, OneDNNLinear, fast_kernels, onednn_linear_preferred
+
+    chosen = reference_model().deploy()
+    forced = reference_model().deploy(onednn_linear=True)
+    plain = reference_model().deploy(onednn_linear=False)
+    count = lambda model: sum(isinstance(m, OneDNNLinear) for m in model.modules())  # noqa: E731
+    assert count(forced) == 4 * len(forced.depth_anything.pretrained.blocks) and count(plain) == 0
+    assert count(chosen) == (count(forced) if onednn_linear_preferred() else 0)
+    assert any(isinstance(m, FusedMlp) for m in forced.modules())
+    assert ("onednn-linear" in fast_kernels("cpu")) == onednn_linear_preferred() and fast_kernels("cuda") == []
+    left, right = _textured(128, 160)
+    with torch.no_grad():
+        a, b = forced(left, right, iters=2), plain(left, right, iters=2)
+    assert (a - b).abs().max() <= 1e-3

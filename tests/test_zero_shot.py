@@ -174,6 +174,10 @@ def test_fast_ggev_method_matches_the_faithful_one_and_says_so(demo_dir: Path, t
 
     # the fast form's arithmetic revision keys its cache; the faithful provenance has no such key
     assert fast.provenance()["fast_form"] == FAST_FORM and "fast_form" not in reference_method.provenance()
+    from ggev.deploy import fast_kernels
+
+    # and so do the CPU-dependent kernels it runs with
+    assert fast.provenance()["fast_kernels"] == fast_kernels("cpu") and "fast_kernels" not in reference_method.provenance()
     root = demo_root(seed=0, directory=demo_dir)
     (sample,) = get_reader("eth3d").list_samples(root / "eth3d", "training")[:1]
     left, right = sample.load_left(), sample.load_right()

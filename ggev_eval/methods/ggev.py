@@ -206,8 +206,9 @@ class GGEVMethod:
             "mode": "fast" if self.fast else "faithful",
             "torch": torch.__version__,
             "cuda": torch.version.cuda,
-            # the fast form's arithmetic revision (absent for the faithful form, whose fingerprint it leaves alone)
-            **({"fast_form": _fast_form()} if self.fast else {}),
+            # the fast form's arithmetic revision and the CPU-dependent kernels it runs with (absent for the
+            # faithful form, whose fingerprint they leave alone)
+            **({"fast_form": _fast_form(), "fast_kernels": _fast_kernels(self.device)} if self.fast else {}),
         }
 
     def configure(self, settings: EntrySettings) -> None:
@@ -278,3 +279,9 @@ def _fast_form() -> int:
     from ggev.deploy import FAST_FORM
 
     return FAST_FORM
+
+
+def _fast_kernels(device: str) -> list[str]:
+    from ggev.deploy import fast_kernels
+
+    return fast_kernels(device)
