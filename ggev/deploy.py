@@ -121,7 +121,9 @@ def merge_dilated_reparam(block: DilatedReparamConv) -> nn.Conv2d:
 
 
 class FusedConvGRUCell(nn.Module):
-    """:class:`ggev.refinement.ConvGRUCell` with the update and reset gates in one convolution."""
+    """:class:`ggev.refinement.ConvGRUCell` with the update and reset gates in one convolution, and the
+    candidate's ``tanh(y)`` as ``2 sigmoid(2y) - 1`` with the doubling folded into ``convq`` (exact: a
+    power-of-two scale). torch's tanh kernel took ~3x the time of its sigmoid on this CPU."""
 
     def __init__(self, cell: ConvGRUCell) -> None:
         super().__init__()
@@ -129,12 +131,12 @@ class FusedConvGRUCell(nn.Module):
         bias = torch.cat((cell.convz.bias, cell.convr.bias), dim=0)
         gates = nn.Conv2d(cell.convz.in_channels, 2 * cell.convz.out_channels, cell.convz.kernel_size, padding=cell.convz.padding)
         self.convzr = _with_parameters(gates.to(weight.device), weight, bias)
-        self.convq = copy.deepcopy(cell.convq)
+        self.convq2 = _with_parameters(cell.convq, 2 * cell.convq.weight, 2 * cell.convq.bias)  # 2 * convq
         self.hidden_dim = cell.convz.out_channels
 
     def forward(self, h: torch.Tensor, x: torch.Tensor, hx: torch.Tensor) -> torch.Tensor:
         z, r = torch.sigmoid(self.convzr(hx)).split(self.hidden_dim, dim=1)
-        q = torch.tanh(self.convq(torch.cat((r * h, x), dim=1)))
+        q = torch.sigmoid(self.convq2(torch.cat((r * h, x), dim=1))).mul_(2).sub_(1)  # tanh(convq(.))
         return torch.lerp(h, q, z)  # (1 - z) h + z q
 
 
@@ -325,6 +327,32 @@ class WinogradConv2d(nn.Module):
         return conv2d_3x3(x, self.weight, self.bias)
 
 
+class TapSumConv2d(nn.Module):
+    """A 3x3 stride-1 ``nn.Conv2d`` (padding 1) with ONE output channel as a 1x1 convolution to its nine
+    taps plus nine shifted adds: ``sum_t shift_t(w_t . x)``. The same linear map; a single-output 3x3
+    convolution runs far below the GEMM rate in oneDNN and NNPACK (the disparity head's 128 -> 1)."""
+
+    def __init__(self, conv: nn.Conv2d) -> None:
+        super().__init__()
+        if not (type(conv) is nn.Conv2d and conv.out_channels == 1 and conv.kernel_size == (3, 3)
+                and conv.stride == (1, 1) and conv.padding == (1, 1) and conv.dilation == (1, 1)
+                and conv.groups == 1 and conv.padding_mode == "zeros"):
+            raise ValueError(f"not a single-output dense 3x3 stride-1 convolution with padding 1: {conv}")
+        weight = conv.weight.detach()  # (1, C, 3, 3) -> (9, C, 1, 1), tap t = 3 kh + kw
+        self.register_buffer("taps", weight[0].permute(1, 2, 0).reshape(9, -1, 1, 1).contiguous())
+        bias = conv.bias.detach() if conv.bias is not None else weight.new_zeros(1)
+        self.register_buffer("bias", bias.clone())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        height, width = x.shape[-2:]
+        padded = F.pad(F.conv2d(x, self.taps.to(x.dtype)), (1, 1, 1, 1))  # (B, 9, H + 2, W + 2)
+        out = padded[:, 4:5, 1 : height + 1, 1 : width + 1] + self.bias.to(x.dtype).view(1, 1, 1, 1)
+        for tap in (0, 1, 2, 3, 5, 6, 7, 8):
+            kh, kw = divmod(tap, 3)
+            out += padded[:, tap : tap + 1, kh : kh + height, kw : kw + width]
+        return out
+
+
 def use_winograd(root: nn.Module) -> int:
     """Swap every eligible convolution under ``root`` for :class:`WinogradConv2d`, in place; returns how
     many were swapped (none without NNPACK).
@@ -502,6 +530,7 @@ def deploy(model: nn.Module, *, channels_last: bool = False, winograd: bool = Tr
         onednn_linear = on_cpu and onednn_linear_preferred()
     if onednn_linear:
         use_onednn_linear(model.depth_anything.pretrained)
+    model.update_block.disp_head.conv2 = TapSumConv2d(model.update_block.disp_head.conv2)
     if winograd:
         for name, stage in model.named_children():
             if name not in ("depth_anything", "feature"):

@@ -378,3 +378,25 @@ def test_deploy_runs_the_vit_linears_by_onednn_where_the_cpu_prefers_it(faithful
     with torch.no_grad():
         a, b = forced(left, right, iters=2), plain(left, right, iters=2)
     assert (a - b).abs().max() <= 1e-3
+
+
+@pytest.mark.parametrize("bias", [True, False])
+@torch.no_grad()
+def test_tap_sum_convolution_equals_the_single_output_conv2d(bias) -> None:
+    from ggev.deploy import TapSumConv2d
+
+    torch.manual_seed(8)
+    conv = nn.Conv2d(12, 1, 3, padding=1, bias=bias)
+    x = torch.randn(2, 12, 7, 10)
+    out = TapSumConv2d(conv)(x)
+    assert out.shape == (2, 1, 7, 10) and out.is_contiguous()
+    torch.testing.assert_close(out, conv(x), rtol=1e-5, atol=1e-5)
+    for other in (nn.Conv2d(12, 2, 3, padding=1), nn.Conv2d(12, 1, 3, padding=1, stride=2), nn.Conv2d(12, 1, 1)):
+        with pytest.raises(ValueError, match="single-output"):
+            TapSumConv2d(other)
+
+
+def test_deployed_disparity_head_sums_taps(deployed) -> None:
+    from ggev.deploy import TapSumConv2d
+
+    assert isinstance(deployed.update_block.disp_head.conv2, TapSumConv2d)
