@@ -87,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--iters", type=int, default=8)
     parser.add_argument("--rounds", type=int, default=7, help="alternations (the ratio is their median)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--clock", default="wall", choices=("wall", "cpu"),
+                        help="wall: perf_counter; cpu: the process's CPU time (user + system, all threads), which a "
+                             "shared machine inflates far less; with 1 thread it is the forward's own CPU time")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = parser.parse_args(argv)
     names = [v.strip() for v in args.variants.split(",") if v.strip()]
@@ -109,10 +112,12 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         models[name] = VARIANTS[name][0](ggev.load(state))
 
+    clock = time.process_time if args.clock == "cpu" else time.perf_counter
+
     def forward(name: str) -> tuple[float, torch.Tensor]:
-        start = time.perf_counter()
+        start = clock()
         out = ggev.predict(models[name], left, right, iters=args.iters, precision=VARIANTS[name][1])
-        return time.perf_counter() - start, out
+        return clock() - start, out
 
     outputs = {name: forward(name)[1] for name in names}  # warm-up, and the parity check
     base = names[0]
@@ -122,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
             times[name].append(forward(name)[0])
         print(f"round {round_index + 1}/{args.rounds}: " + ", ".join(f"{n} {times[n][-1]:.2f}s" for n in names), flush=True)
     print(f"\nGGEV {args.encoder} 1x3x{args.height}x{args.width}, iters {args.iters}, {args.threads} thread(s), "
-          f"torch {torch.__version__}, {args.rounds} interleaved rounds (in-process)")
+          f"torch {torch.__version__}, {args.rounds} interleaved rounds (in-process), {args.clock} clock")
     print(f"{'variant':<20} {'median s':>9} {'ratio vs ' + base:>22} {'max|d| px':>10} {'mean|d| px':>11}")
     summary = {}
     for name in names:

@@ -9,6 +9,8 @@ size during the timed runs (Linux ``VmHWM``, reset through ``/proc/self/clear_re
 so weight construction does not count; the weights themselves do) or, on CUDA, the peak allocated
 device memory. ``--rounds R`` alternates the modes R times and pools the runs, which steadies the
 figures on a shared machine. The fast mode is checked against the faithful one on the same input.
+The "CPU s" column is the median process CPU time per run (all threads, user + system), which a
+shared machine inflates far less than wall clock (with 2 threads it includes OpenMP's spin-waiting).
 The textured pair and the peak-memory readings are ``ggev_eval.timing``'s (what ``ggev-eval time`` uses).
 
 ``--network rtigev`` times RT-IGEV (:mod:`rtigev`, reference weights or ``--checkpoint``) instead;
@@ -84,13 +86,16 @@ def worker(args: argparse.Namespace) -> dict:
     left, right = textured_pair(args.height, args.width)
     left, right = left.to(device), right.to(device)
 
+    cpu_times = []
+
     def run():
         if device.type == "cuda":
             torch.cuda.synchronize()
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         out = ggev.predict(model, left, right, iters=args.iters, precision=precision)
         if device.type == "cuda":
             torch.cuda.synchronize()
+        cpu_times.append(time.process_time() - cpu_start)
         return time.perf_counter() - start, out
 
     for _ in range(args.warmup):
@@ -102,6 +107,7 @@ def worker(args: argparse.Namespace) -> dict:
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
     times = []
+    del cpu_times[:]
     for _ in range(args.runs):
         elapsed, output = run()
         times.append(elapsed)
@@ -110,6 +116,8 @@ def worker(args: argparse.Namespace) -> dict:
         "mode": args.mode,
         "precision": precision,
         "times_s": times,
+        # the process's CPU time per run (all threads, user + system): steadier than wall on a shared machine
+        "cpu_times_s": cpu_times,
         "peak_rss_bytes": peak_rss_bytes(),
         "peak_rss_reset": reset,
         "threads": torch.get_num_threads(),
@@ -190,8 +198,9 @@ def main(argv: list[str] | None = None) -> int:
                     sys.stderr.write(result.stderr)
                     raise SystemExit(f"{mode}: worker failed (exit {result.returncode})")
                 figures = json.loads(result.stdout.strip().splitlines()[-1])
-                entry = pooled.setdefault(mode, dict(figures, times_s=[], peak_rss_bytes=0, peak_cuda_bytes=0))
+                entry = pooled.setdefault(mode, dict(figures, times_s=[], cpu_times_s=[], peak_rss_bytes=0, peak_cuda_bytes=0))
                 entry["times_s"] += figures["times_s"]
+                entry["cpu_times_s"] += figures["cpu_times_s"]
                 entry["peak_rss_bytes"] = max(entry["peak_rss_bytes"], figures["peak_rss_bytes"])
                 entry["peak_cuda_bytes"] = max(entry["peak_cuda_bytes"], figures.get("peak_cuda_bytes", 0))
                 print(f"round {round_index + 1}/{args.rounds} {mode}: " + ", ".join(f"{t:.2f}" for t in figures["times_s"]) + " s", flush=True)
@@ -201,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     base = modes[0]
     for row, mode in zip(rows, modes):
         q1, median, q3 = _quartiles(pooled[mode]["times_s"])
-        pooled[mode].update(median_s=median, iqr_s=q3 - q1)
+        pooled[mode].update(median_s=median, iqr_s=q3 - q1, median_cpu_s=statistics.median(pooled[mode]["cpu_times_s"]))
         same = label[next(r for r in rows if r[0] == row[0])]  # the first row of this network
         diff = (outputs[mode] - outputs[same]).abs()
         pooled[mode]["parity_base"] = same
@@ -217,13 +226,13 @@ def main(argv: list[str] | None = None) -> int:
         f"torch {torch.__version__}, {pooled[base]['threads']} threads, {platform.processor() or platform.machine()}"
     )
     width = max(14, *(len(m) + 1 for m in modes))
-    print(f"{'mode':<{width}} {'precision':<9} {'median s':>9} {'IQR s':>7} {memory_label + ' GiB':>18} {'speed-up':>9} {'memory':>7} {'max|d| px':>10}")
+    print(f"{'mode':<{width}} {'precision':<9} {'median s':>9} {'IQR s':>7} {'CPU s':>7} {memory_label + ' GiB':>18} {'speed-up':>9} {'memory':>7} {'max|d| px':>10}")
     for mode in modes:
         f = pooled[mode]
         speedup = pooled[base]["median_s"] / f["median_s"]
         memory = f[memory_key] / pooled[base][memory_key] if pooled[base][memory_key] else float("nan")
         print(
-            f"{mode:<{width}} {f['precision']:<9} {f['median_s']:>9.3f} {f['iqr_s']:>7.3f} {f[memory_key] / 2**30:>18.3f} "
+            f"{mode:<{width}} {f['precision']:<9} {f['median_s']:>9.3f} {f['iqr_s']:>7.3f} {f['median_cpu_s']:>7.2f} {f[memory_key] / 2**30:>18.3f} "
             f"{speedup:>8.2f}x {memory:>6.2f}x {f['max_abs_diff_vs_' + f['parity_base']]:>10.2e}"
         )
     if not pooled[base].get("peak_rss_reset", True) and memory_key == "peak_rss_bytes":

@@ -21,7 +21,12 @@ fixture tolerances):
   through NNPACK's Winograd F(6x6, 3x3) kernels (Lavin & Gray, "Fast Algorithms for Convolutional
   Neural Networks", 2016): the same linear map with far fewer multiplications (0.4-0.6x the time of
   oneDNN's direct kernels at the loop's shapes on an AVX2 CPU, where those convolutions are
-  compute-bound); rounding differs (~1e-4 relative), well inside the fixture tolerance.
+  compute-bound); rounding differs (~1e-4 relative), well inside the fixture tolerance;
+- on CPUs whose torch kernels run at AVX-512, the depth branch's ViT linears through oneDNN with
+  prepacked weights and GELU fused (:class:`OneDNNLinear`; MKL's addmm stays on AVX2 CPUs);
+- the GRU candidate's tanh as ``2 sigmoid(2y) - 1`` (the doubling folded into its convolution) and the
+  disparity head's single-output 3x3 convolution as a 1x1 to its nine taps plus shifted adds;
+- on CPU, freed memory kept in the process heap (:mod:`ggev.heap`), so a forward reuses mapped pages.
 
 The result is inference-only: its state dict no longer has the official layout, so deploy after
 loading the weights. Precision is not chosen here (see :func:`ggev.predict`).

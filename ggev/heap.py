@@ -3,9 +3,10 @@
 A GGEV forward on CPU allocates and frees about a gigabyte of large tensors (full-size activations,
 the correlation and DDCA volumes, every GRU step's gates). PyTorch's CPU allocator hands each one to
 ``malloc``; glibc serves large blocks by ``mmap`` and returns them with ``munmap`` (or trims the heap),
-so every forward page-faults its whole working set back in: ~100k faults at 192x640 on the fast form,
-which measured 0.80x of the time with them gone (the first-touch zeroing and the kernel entry per
-4-KiB page, not the arithmetic). PyTorch's CUDA allocator caches freed blocks for the same reason.
+so every forward page-faults much of its working set back in: ~95k faults per fast forward at 192x640
+(0.2 s of system time in a 2.4 s forward), none with this policy; the fast form measured 0.90x of its
+time without it (benchmarks/model_speed.py, a process per mode, 1 thread, 3 rounds). PyTorch's CUDA
+allocator caches freed blocks for the same reason.
 
 :func:`retain_freed_memory` asks glibc to serve every block from its heap (``M_MMAP_MAX = 0``) and never
 to give freed memory back (``M_TRIM_THRESHOLD`` maximal), so later allocations reuse pages that are
