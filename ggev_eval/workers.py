@@ -14,7 +14,9 @@ How it behaves:
 * **Errors**: a task's exception is sent back (its traceback as the cause, as :mod:`concurrent.futures`
   does; an exception that cannot be pickled becomes a :class:`WorkerError` with its type and message); the
   parent stops handing out items, waits for the ones in flight, then raises the error of the lowest item.
-  A worker that dies (killed, out of memory) is a :class:`WorkerError` naming the item it was running.
+  A worker that dies (killed, out of memory) is a :class:`WorkerError` naming the item it was running,
+  also when it died just before the parent wrote it another item (the write's broken pipe only marks it
+  closed; its death is read from its result pipe like any other).
 * **Interrupts**: workers ignore SIGINT; on Ctrl-C the parent stops handing out items and waits for the ones
   in flight (a task writes its own results, so those finish whole), then re-raises ``KeyboardInterrupt``.
 * **A parent that dies** (even SIGKILL) takes its workers with it (Linux: ``PR_SET_PDEATHSIG``; elsewhere
@@ -276,7 +278,11 @@ class ForkedWorkers:
                         and len(worker.running) < (IN_FLIGHT if len(queue) > len(pool) else 1):
                     item = queue.pop()
                     worker.running.append(item)
-                    worker.tasks.send(item)
+                    try:
+                        worker.tasks.send(item)
+                    except OSError:  # BrokenPipeError: it died after its last result; its pipe's EOF names it
+                        worker.tasks.close()
+                        worker.tasks = None
 
         hand_out()
         while any(worker.running for worker in pool):

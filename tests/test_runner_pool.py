@@ -221,3 +221,30 @@ def test_worker_error_stands_for_what_cannot_be_sent_back():
     assert isinstance(_sendable(ValueError("x")), ValueError)
     sent = _sendable(Local("disk on fire"))
     assert isinstance(sent, WorkerError) and str(sent) == "Local: disk on fire"
+
+
+@pytest.mark.parametrize("dies_on", [0, 1])
+def test_a_worker_dead_before_the_parent_writes_to_it_is_named(monkeypatch, dies_on: int):
+    """The parent's next write reaches a worker only once it has exited (waitid without reaping): a broken pipe
+    then, never a BrokenPipeError; the WorkerError names the item it died on (``dies_on`` 0: its first item,
+    before any result; 1: just after sending the result of item 0)."""
+    from ggev_eval import workers as workers_module
+
+    def task(item: int) -> int:
+        if item == dies_on:
+            os._exit(3)
+        return item
+
+    send = workers_module._Channel.send
+    pool = workers_module.ForkedWorkers(task, 1, describe=lambda item: f"item {item}")
+
+    def send_once_dead(channel, obj):
+        if isinstance(obj, int) and obj == dies_on + 1:  # the parent's write after the fatal item's
+            os.waitid(os.P_PID, pool._pool[0].pid, os.WEXITED | os.WNOWAIT)
+        send(channel, obj)
+
+    monkeypatch.setattr(workers_module._Channel, "send", send_once_dead)
+    results: list[int] = []
+    with pool, pytest.raises(WorkerError, match=f"exited with status 3 while scoring item {dies_on}$"):
+        pool.run(range(4), lambda item, value: results.append(value))
+    assert results == list(range(dies_on))
