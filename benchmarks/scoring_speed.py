@@ -241,7 +241,9 @@ def breakdown(data: Path, pred: Path, frames: int, gt_cache: Path) -> dict[str, 
 
     ``ground-truth sparse form`` is what a cold run adds to the decode (the valid pixels, their values and
     region labels: what the cache stores and the engine scores); ``statistics`` scores the ground truth in
-    that form, as both a cold run (which builds it once) and a warm one (which reads it) do.
+    that form, as both a cold run (which builds it once) and a warm one (which reads it) do. The process first
+    runs the workers' own setup (``runner._worker_setup``: glibc keeps freed memory, OpenCV single-threaded), so
+    the stages pay the page faults an eval's workers pay, not those of a default heap.
     """
     env = child_env(GGEV_CACHE=str(gt_cache))
     code = f"""
@@ -250,7 +252,9 @@ from pathlib import Path
 from ggev_eval import datasets, gtcache
 from ggev_eval.methods import build_method
 from ggev_eval.protocol import load_protocol
-from ggev_eval.runner import score_sample
+from ggev_eval.runner import _worker_setup, score_sample
+import cv2
+_worker_setup()  # the workers' malloc and OpenCV settings (cv2 imported first, as in a worker)
 entry = load_protocol("kitti2015").benchmarks["kitti2015"]
 reader = datasets.get_reader("kitti2015")
 samples = reader.list_samples(Path({str(data / 'dataset')!r}), "training")[:min({frames}, 50)]
@@ -391,7 +395,7 @@ def main() -> int:
         cold_cpu = (stages["prediction decode"] + stages["ground-truth decode"] + stages["ground-truth sparse form"]
                     + stages["statistics"])
         warm_cpu = stages["prediction decode"] + stages["ground-truth cache read"] + stages["statistics"]
-        print("where the time goes (CPU ms per frame on one thread):")
+        print("where the time goes (CPU ms per frame on one thread, with the workers' malloc settings):")
         for stage, ms in stages.items():
             print(f"  {stage:24s} {ms:6.2f} ms")
         for name, per_frame in (("cold", cold_cpu), ("warm", warm_cpu)):
