@@ -383,13 +383,48 @@ def _given(args: argparse.Namespace, flag: str) -> Any:
     return None if value == default or (default is not None and str(value) == str(default)) else value
 
 
+#: False while :func:`main` runs an ``eval`` of a built-in method (:func:`_builtin_eval`): the parser and the
+#: flag checks then know the built-in methods only, and the command modules' parsers are not built.
+_scan_plugins = True
+
+
+def _builtin_eval(argv: Sequence[str]) -> bool:
+    """Whether ``argv`` is ``eval`` of a built-in method (``--method`` absent or built-in), without ``--help``.
+
+    Such a run needs neither the method plugins' entry points (scanning them imports :mod:`importlib.metadata`,
+    ~40 ms of start-up) nor the other commands' parsers (``submit`` imports ``ggev_eval.submit`` for its
+    formats); a plugin method's name (or a help request) builds the whole parser as before."""
+    from ggev_eval.methods import METHODS
+
+    words = [word for word in argv if not word.startswith("-")]
+    if not words or words[0] != "eval" or "-h" in argv or "--help" in argv:
+        return False
+    for i, word in enumerate(argv):
+        if word == "--method":
+            name = argv[i + 1] if i + 1 < len(argv) else ""
+        elif word.startswith("--method="):
+            name = word.partition("=")[2]
+        else:
+            continue
+        if name not in METHODS:
+            return False
+    return True
+
+
+def _methods() -> Sequence[str]:
+    """The method names the parser offers: every one, or the built-ins only (:data:`_scan_plugins`)."""
+    from ggev_eval.methods import METHODS, available_methods
+
+    return tuple(available_methods()) if _scan_plugins else tuple(METHODS)
+
+
 def _method_flags(*, run_flags: bool = False) -> dict[str, list[str]]:
     """Every generated method flag -> the methods that declare it (in registry order); with ``run_flags``
     also each flag of :data:`_RUN_FLAG_OPTIONS` -> the methods declaring its option."""
-    from ggev_eval.methods import available_methods, method_options
+    from ggev_eval.methods import method_options
 
     flags: dict[str, list[str]] = {flag: [] for flag in _RUN_FLAG_OPTIONS} if run_flags else {}
-    for name in available_methods():
+    for name in _methods():
         try:
             options = method_options(name)
         except Exception as error:  # a broken third-party plugin must not take the whole CLI down
@@ -410,10 +445,10 @@ def _method_arguments(parser: argparse.ArgumentParser) -> None:
     Flags are generated from the methods' ``OPTIONS`` (see ggev_eval.methods.options); a flag several
     methods declare (``--device``) is added once. Values stay text here and each method parses its own.
     """
-    from ggev_eval.methods import available_methods, method_options
+    from ggev_eval.methods import method_options
 
     group = parser.add_argument_group("method")
-    group.add_argument("--method", choices=tuple(available_methods()), default=None,
+    group.add_argument("--method", choices=tuple(_methods()), default=None,
                        help="default: ggev with --ckpt, else (with --demo) sgbm; `ggev-eval methods` lists them")
     for flag, declarers in _method_flags().items():
         option = next(o for o in method_options(declarers[0]) if o.flag == flag)
@@ -531,10 +566,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(out_is_run_dir=True)
     p.set_defaults(func=cmd_validate)
 
-    from ggev_eval.commands import modules
+    if _scan_plugins:  # else an eval of a built-in method: no other command's parser is needed
+        from ggev_eval.commands import modules
 
-    for module in modules():
-        module.register(sub)
+        for module in modules():
+            module.register(sub)
     return parser
 
 
@@ -615,6 +651,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     input error (one line), 130 interrupted. A reader that closes stdout early (``| head``) changes none of
     these: the rest of the output is dropped quietly and the command finishes (:mod:`ggev_eval.stdout`).
     """
+    global _scan_plugins
+    _scan_plugins = not _builtin_eval(list(sys.argv[1:] if argv is None else argv))
+    try:
+        return _main(argv)
+    finally:
+        _scan_plugins = True
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # what provenance records (command_line)

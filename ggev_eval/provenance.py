@@ -9,16 +9,16 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
-import importlib.metadata
 import os
 import platform
+import re
 import subprocess
 import sys
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Mapping
 
-__all__ = ["environment", "git_revision", "sha256_file", "utc_now", "run_provenance"]
+__all__ = ["environment", "git_revision", "installed_version", "sha256_file", "utc_now", "run_provenance"]
 
 
 def utc_now() -> str:
@@ -64,11 +64,46 @@ def _torch_info() -> dict[str, Any]:
         return {"torch": torch.__version__, "cuda": torch.version.cuda,
                 "cudnn": torch.backends.cudnn.version() if torch.backends.cudnn.is_available() else None,
                 "cuda_available": torch.cuda.is_available()}
+    return {"torch": installed_version("torch"), "cuda": None, "cudnn": None, "cuda_available": None}
+
+
+def _normalized(name: str) -> str:
+    """A distribution name as its ``.dist-info`` folder spells it, compared case-insensitively (PEP 503/427)."""
+    return re.sub(r"[-_.]+", "_", name).lower()
+
+
+def installed_version(name: str) -> str | None:
+    """The installed version of distribution ``name`` (``None`` if it is not installed), from its metadata.
+
+    The ``Version:`` header of the ``METADATA`` in the first ``sys.path`` folder holding a ``name-*.dist-info``,
+    which is where :mod:`importlib.metadata` finds it too; that module is imported only where no such folder
+    exists (an egg, a zip on the path), because its imports (email, zipfile, csv) cost an eval ~40 ms."""
+    wanted = _normalized(name)
+    for entry in sys.path:
+        try:
+            children = sorted(os.listdir(entry or "."))
+        except OSError:
+            continue
+        for child in children:
+            stem, _, suffix = child.rpartition(".")
+            if suffix != "dist-info" or _normalized(stem.partition("-")[0]) != wanted:
+                continue
+            try:
+                with open(os.path.join(entry or ".", child, "METADATA"), encoding="utf-8") as handle:
+                    for line in handle:
+                        if not line.strip():
+                            break  # the headers end at the first blank line
+                        key, _, value = line.partition(":")
+                        if key.strip().lower() == "version":
+                            return value.strip()
+            except OSError:
+                continue
+    import importlib.metadata
+
     try:
-        version = importlib.metadata.version("torch")
-    except importlib.metadata.PackageNotFoundError:  # pragma: no cover - a declared dependency
-        version = None
-    return {"torch": version, "cuda": None, "cudnn": None, "cuda_available": None}
+        return importlib.metadata.version(name)
+    except importlib.metadata.PackageNotFoundError:
+        return None
 
 
 def environment() -> dict[str, Any]:

@@ -15,8 +15,11 @@ from ggev_eval.demo import demo_root
 
 HEAVY = ("torch", "pandas", "matplotlib")
 # A folder eval's own start-up also leaves out the demo generator (shutil's compression modules with it) and,
-# scoring in worker processes, the thread pools (concurrent.futures, logging) and multiprocessing (plain pipes).
-FOLDER_UNUSED = ("ggev_eval.demo", "concurrent.futures", "multiprocessing")
+# scoring in worker processes, the thread pools (concurrent.futures, logging) and multiprocessing (plain pipes);
+# with a built-in method, the plugin scan's importlib.metadata (torch's version is read from its dist-info), and
+# the parsers and modules of other commands (submission formats, the paper's tables).
+FOLDER_UNUSED = ("ggev_eval.demo", "concurrent.futures", "multiprocessing", "importlib.metadata", "ggev_eval.submit",
+                 "ggev_eval.report.paper", "ggev_eval.commands")
 # Runs the CLI in a fresh interpreter and prints which heavy modules the run left in sys.modules.
 PROBE = ("import json, sys\nfrom ggev_eval.cli import main\nrc = main(sys.argv[1:])\n"
          f"print(json.dumps({{'rc': rc, 'loaded': [m for m in {HEAVY + FOLDER_UNUSED!r} if m in sys.modules]}}))\n")
@@ -70,3 +73,37 @@ def test_a_folder_run_on_a_data_root_imports_neither_the_demo_nor_thread_pools(d
                     "--pred-dir", str(root / "kitti2015" / "training" / "disp_occ_0"), "--out", str(tmp_path / "run"),
                     "--quiet"])
     assert probe == {"rc": 0, "loaded": []}
+
+
+@pytest.mark.parametrize("name", ["torch", "numpy", "opencv-python-headless", "pytest", "ggev-eval"])
+def test_installed_version_reads_what_importlib_metadata_reads(name: str):
+    from ggev_eval.provenance import installed_version
+
+    assert installed_version(name) == importlib.metadata.version(name)
+
+
+def test_installed_version_takes_the_first_dist_info_on_the_path(tmp_path: Path, monkeypatch):
+    from ggev_eval.provenance import installed_version
+
+    for folder, version in (("a", "1.2.3"), ("b", "9.9")):
+        info = tmp_path / folder / f"Toy_Dist-{version}.dist-info"
+        info.mkdir(parents=True)
+        (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: toy-dist\nVersion: {version}\n\nVersion: 0\n")
+    monkeypatch.setattr(sys, "path", [str(tmp_path / "missing"), str(tmp_path / "a"), str(tmp_path / "b")])
+    assert installed_version("toy.dist") == "1.2.3" == importlib.metadata.version("toy.dist")
+    assert installed_version("no-such-distribution") is None
+
+
+@pytest.mark.parametrize(("argv", "lean"), [
+    (["eval", "--protocol", "p", "--method", "folder"], True),
+    (["--debug", "eval", "--protocol", "p", "--method=sgbm"], True),
+    (["eval", "--protocol", "p"], True),  # the default method is built-in
+    (["eval", "--protocol", "p", "--method", "constant"], False),  # a plugin's name: the full parser
+    (["eval", "--protocol", "p", "--method", "folder", "--help"], False),
+    (["zero-shot", "--method", "folder"], False),
+    (["submit", "kitti2015", "--method", "folder"], False),
+])
+def test_only_an_eval_of_a_built_in_method_skips_the_plugin_scan(argv: list[str], lean: bool):
+    from ggev_eval.cli import _builtin_eval
+
+    assert _builtin_eval(argv) is lean

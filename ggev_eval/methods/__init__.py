@@ -24,7 +24,6 @@ import importlib
 import re
 import sys
 import warnings
-from importlib.metadata import entry_points
 from typing import Any, Mapping
 
 from ggev_eval.errors import UnknownNameError, UserError
@@ -52,7 +51,12 @@ class PluginError(UserError):
 
 @functools.lru_cache(maxsize=8)
 def _plugins(path_key: tuple[str, ...]) -> dict[str, tuple[str, str]]:
-    """Entry points of :data:`ENTRY_POINT_GROUP` visible on ``sys.path``: name -> (value, distribution)."""
+    """Entry points of :data:`ENTRY_POINT_GROUP` visible on ``sys.path``: name -> (value, distribution).
+
+    Only a name that is not built-in (or a listing of every method) scans them, so :mod:`importlib.metadata`
+    (~40 ms of imports: email, zipfile, csv) is imported here, not by an eval of a built-in method."""
+    from importlib.metadata import entry_points
+
     found: dict[str, tuple[str, str]] = {}
     for point in entry_points(group=ENTRY_POINT_GROUP):
         if point.name in METHODS:

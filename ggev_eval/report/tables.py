@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence, TextIO
+from typing import TYPE_CHECKING, Any, Mapping, Sequence, TextIO
 
-from ggev_eval.report.paper import PaperTable
 from ggev_eval.values import NO_VALUE, format_value, is_number_cell  # the one cell formatter; exported here too
+
+if TYPE_CHECKING:  # an eval's summary table needs no paper tables (tomllib and their data classes)
+    from ggev_eval.report.paper import PaperTable
 
 __all__ = ["Table", "render", "zero_shot_table", "summary_table", "format_value", "metric_header"]
 
