@@ -107,3 +107,15 @@ def test_only_an_eval_of_a_built_in_method_skips_the_plugin_scan(argv: list[str]
     from ggev_eval.cli import _builtin_eval
 
     assert _builtin_eval(argv) is lean
+
+
+def test_a_folder_prediction_of_a_built_in_dataset_is_found_without_the_plugin_scan(demo_dir: Path):
+    """Each worker process looks its samples' predictions up: importlib.metadata there would cost every worker."""
+    root = demo_root(seed=0, directory=demo_dir) / "kitti2015"
+    code = ("import sys\nfrom pathlib import Path\nfrom ggev_eval.datasets import get_reader\n"
+            "from ggev_eval.methods.folder import candidate_paths\n"
+            f"sample = get_reader('kitti2015').list_samples(Path({str(root)!r}), 'training')[0]\n"
+            "print(candidate_paths(Path('pred'), sample)[0].name, 'importlib.metadata' in sys.modules)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["000000_10.png", "False"]

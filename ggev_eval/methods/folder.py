@@ -98,10 +98,13 @@ def candidate_paths(pred_dir: Path, sample: Sample, *, algo: str | None = None) 
         OptionError: a folder holds several ``disp0<ALGO>.pfm`` (a template naming ``{algo}``) and ``algo`` is
             not given.
     """
-    from ggev_eval.datasets import readers
+    from ggev_eval.datasets import get_reader
 
     sample_id = sample.id
-    reader = readers().get(sample.dataset)  # an unregistered dataset still gets the generic names
+    try:  # a built-in dataset without scanning the readers' entry points (importlib.metadata) in every worker
+        reader = get_reader(sample.dataset)
+    except KeyError:  # an unregistered dataset still gets the generic names
+        reader = None
     names: list[Path] = []
     for template in reader.predictions if reader is not None else ():
         if "{algo}" in template and algo is None:
