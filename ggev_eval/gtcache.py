@@ -37,7 +37,7 @@ import threading
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -191,6 +191,10 @@ def decode(data: bytes, expect: dict[str, Any]) -> GroundTruth:
 # -------------------------------------------------------------------------------------------- cache
 
 
+#: The fields of a file's identity an entry is keyed on (a content hash, where a caller has one, is not).
+_IDENTITY = ("path", "size", "mtime_ns")
+
+
 @dataclass
 class GroundTruthCache:
     """Ground truth of the readers that declare ``gt_cache_files``, cached under ``root``.
@@ -209,12 +213,19 @@ class GroundTruthCache:
     #: Resolved ground-truth folders, so a file's identity costs one ``lstat`` (a run's folders stay put).
     _folders: dict[str, str] = field(default_factory=dict, repr=False, compare=False)
 
-    def bind(self, sample: Sample, files: Sequence[str]) -> Sample:
+    def bind(self, sample: Sample, files: Sequence[str],
+             identities: Mapping[str, Mapping[str, Any]] | None = None) -> Sample:
         """``sample`` whose ``load_gt`` goes through this cache; the ground truth is decoded from
-        ``sample.paths[key]`` for each key of ``files`` (the reader's ``gt_cache_files``)."""
+        ``sample.paths[key]`` for each key of ``files`` (the reader's ``gt_cache_files``).
+
+        ``identities``: the files' :func:`~ggev_eval.io.identity.file_identity` by key where the caller has just
+        taken them (``Sample.input_identities``, what the run keys the sample's statistics on), so they are not
+        taken again; a file missing there is identified here."""
         if not sample.has_gt or not files or any(key not in sample.paths for key in files):
             return sample  # nothing to key it on (a sample built in code): decoded as it is
-        return dataclasses.replace(sample, _load_gt=partial(self._load, sample, tuple(files), sample._load_gt))
+        known = {key: {name: identities[key][name] for name in _IDENTITY} for key in files
+                 if identities is not None and key in identities}
+        return dataclasses.replace(sample, _load_gt=partial(self._load, sample, tuple(files), sample._load_gt, known))
 
     def counts(self) -> dict[str, int]:
         return {"hits": self.hits, "stored": self.stored, "damaged": self.damaged, "uncached": self.uncached}
@@ -239,8 +250,10 @@ class GroundTruthCache:
         with self._lock:
             setattr(self, what, getattr(self, what) + 1)
 
-    def _load(self, sample: Sample, files: tuple[str, ...], load: Callable[[], GroundTruth]) -> GroundTruth:
-        identities = {key: self._identity(sample.paths[key]) for key in files}
+    def _load(self, sample: Sample, files: tuple[str, ...], load: Callable[[], GroundTruth],
+              known: Mapping[str, dict[str, Any]] | None = None) -> GroundTruth:
+        known = known or {}
+        identities = {key: known[key] if key in known else self._identity(sample.paths[key]) for key in files}
         loader = getattr(load, "func", load)
         spec = {"schema": GT_CACHE_SCHEMA, "dataset": sample.dataset,
                 "loader": f"{getattr(loader, '__module__', '')}.{getattr(loader, '__qualname__', repr(loader))}",

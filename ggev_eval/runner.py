@@ -589,7 +589,9 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
 
     def finish(item: _Loaded, predictions: dict[int | None, np.ndarray], fresh: set[int | None]) -> None:
         t0 = time.perf_counter()
-        sample = gt_cache.bind(item.sample, gt_files) if gt_files else item.sample
+        # the ground-truth files were identified for the sample's keys a moment ago: the cache takes those
+        inputs = item.keys.stats["inputs"] if item.keys is not None else None
+        sample = gt_cache.bind(item.sample, gt_files, inputs) if gt_files else item.sample
         if len(predictions) > 1 and sample.has_gt and not format_only:
             # An iteration sweep scores several counts of one sample: decode its ground truth once.
             sample = dataclasses.replace(sample, _load_gt=functools.cache(sample._load_gt))

@@ -199,3 +199,25 @@ def test_a_files_identity_is_file_identity_with_its_folder_resolved_once(tmp_pat
         assert store._identity(path) == file_identity(path), path
     with pytest.raises(Exception, match="no such file"):
         store._identity("linked/missing.png")
+
+
+def test_identities_the_run_took_are_used_as_they_are_and_key_the_same_entry(kitti_root: Path, cache: Path,
+                                                                              monkeypatch):
+    """``bind(..., identities)`` (the sample's input identities, sha256 included where a caller has one) keys the
+    same entry as identifying the files here, and identifies nothing again."""
+    from ggev_eval import datasets
+
+    sample = datasets.get_reader("kitti2015").list_samples(kitti_root / "kitti2015", "training")[0]
+    files = ("gt", "noc", "obj_map")
+    gtcache.GroundTruthCache().bind(sample, files).load_gt()  # stored, identified by the cache itself
+    identities = {key: {**value, "sha256": "ab" * 32} for key, value in sample.input_identities().items()}
+    store = gtcache.GroundTruthCache()
+
+    def identify(path):
+        raise AssertionError(f"{path} identified again")
+
+    monkeypatch.setattr(store, "_identity", identify)
+    gt = store.bind(sample, files, identities).load_gt()
+    assert store.counts() == {"hits": 1, "stored": 0, "damaged": 0, "uncached": 0}
+    np.testing.assert_array_equal(gt.disparity, sample.load_gt().disparity)
+    assert len(gtcache.entry_files(cache)) == 1
