@@ -78,9 +78,12 @@ def test_a_bad_prediction_file_is_named_in_one_line(kitti: Path, tmp_path: Path)
 
 SCRIPT = textwrap.dedent('''
     """Evaluate 12 toy samples with an image-free method in forked workers; samples after the third are slow."""
-    import os, sys, time, zlib
+    import os, signal, sys, time, zlib
     from pathlib import Path
     import numpy as np
+    # Ctrl-C as at a terminal: a shell that starts this suite in the background (``cmd &``) makes SIGINT ignored,
+    # and an ignored disposition is inherited across exec, so Python would install no KeyboardInterrupt handler.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     from ggev_eval.datasets.base import GroundTruth, Sample
     from ggev_eval.protocol import load_protocol
     from ggev_eval.runner import Progress, evaluate, plan_entries
