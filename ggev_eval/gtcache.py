@@ -246,6 +246,12 @@ class GroundTruthCache:
             return file_identity(path)
         return {"path": target, "size": int(info.st_size), "mtime_ns": int(info.st_mtime_ns)}
 
+    def add_counts(self, delta: dict[str, int]) -> None:
+        """Add what another copy of this cache counted (a worker process's, for one sample) to these counts."""
+        with self._lock:
+            for name, n in delta.items():
+                setattr(self, name, getattr(self, name) + n)
+
     def _count(self, what: str) -> None:
         with self._lock:
             setattr(self, what, getattr(self, what) + 1)

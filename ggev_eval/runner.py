@@ -658,7 +658,7 @@ def _run_entry_local(plan: EntryPlan, *, method: Method, store: PredictionStore,
                     stats[n][index], model_s[n][index] = sample_stats[n], sample_model_s[n]
                 times.add(delta)
                 if gt_delta is not None and gt_cache is not None:
-                    _add_gt_counts(gt_cache, gt_delta)
+                    gt_cache.add_counts(gt_delta)
                 task.advance()
 
             with ForkedWorkers(whole_remote, min(scorers, len(pending)), setup=_worker_setup,
@@ -776,13 +776,6 @@ def _worker_setup() -> None:
         return
     for parameter, value in _WORKER_MALLOC.items():
         mallopt(parameter, value)
-
-
-def _add_gt_counts(cache: GroundTruthCache, delta: Mapping[str, int]) -> None:
-    """Add what a worker process's copy of the ground-truth cache counted for one sample."""
-    with cache._lock:
-        for name, n in delta.items():
-            setattr(cache, name, getattr(cache, name) + n)
 
 
 def _outcomes(started: float, times: _Times, gt_cache: GroundTruthCache | None, gt_before: dict[str, int] | None,
