@@ -101,6 +101,12 @@ class SqueezeExcite(nn.Module):
         return x * self.proj(x)
 
 
+#: Logits per chunk of disparity slices in :meth:`DepthAwareDynamicConv.planar_aggregation`: about the
+#: size of a last-level cache (the 1/8-scale block took 0.55x of its unchunked CPU time at 1 thread,
+#: 0.63-0.70x of its wall time at 2, with 24-48 MB chunks on a 32 MB L3).
+PLANAR_CHUNK_BYTES = 32 << 20
+
+
 class DepthAwareDynamicConv(nn.Module):
     """Depth-aware Dynamic Cost Aggregation block on disparity slices (official ``DynamicConvBlock``).
 
@@ -217,6 +223,9 @@ class DepthAwareDynamicConv(nn.Module):
         ``weight_proj(q . k) = q . (weight_proj k)``: the 1x1 map is applied to the 49 pooled keys
         (``c x 49``) instead of every pixel's 49 products, and the logits come out channels-first
         ``(N, heads, taps, H, W)``, the layout :func:`neighborhood_weighted_sum_planar` reads.
+        The slices go through in chunks of about :data:`PLANAR_CHUNK_BYTES` of logits (they are
+        independent), so the softmax and the tap sums read logits that are still in the cache: at
+        1/8 of 384x1248 the whole volume's logits are 141 MB.
         """
         n, _, height, width = query.shape
         small, large = self.small_kernel, self.kernel_size
@@ -224,19 +233,26 @@ class DepthAwareDynamicConv(nn.Module):
         key = key.reshape(n, self.heads, -1, 49)
         projection = self.weight_proj.weight.flatten(1)  # (taps, 49)
         bias = self.weight_proj.bias
-        attention = []
-        for taps, table, size in ((slice(0, small**2), self.rpb1, small), (slice(small**2, None), self.rpb2, large)):
-            mapped_keys = torch.matmul(projection[taps], key.transpose(-1, -2))  # (N, heads, size^2, c)
-            logits = torch.matmul(mapped_keys, query).view(n, self.heads, size * size, height, width)
-            # One pass for both additive terms: the 1x1 map's bias and the relative-position bias.
-            logits += relative_position_bias(table, height, width, size).permute(0, 3, 1, 2) + bias[taps].view(-1, 1, 1)
-            attention.append(torch.softmax(logits, dim=2))
-        attn_small, attn_large = attention
         channels = values.shape[1]
         values = values.reshape(n, 2, self.heads, channels // (2 * self.heads), height, width)
-        out_small = neighborhood_weighted_sum_planar(attn_small, values[:, 0], small)
-        out_large = neighborhood_weighted_sum_planar(attn_large, values[:, 1], large)
-        return torch.cat((out_small, out_large), dim=1).reshape(n, channels, height, width)
+        out = torch.empty_like(values)
+        kernels = []
+        for taps, table, size in ((slice(0, small**2), self.rpb1, small), (slice(small**2, None), self.rpb2, large)):
+            # One pass for both additive terms, shared by every slice: the 1x1 map's bias and the relative-position bias.
+            additive = relative_position_bias(table, height, width, size).permute(0, 3, 1, 2) + bias[taps].view(-1, 1, 1)
+            mapped_keys = torch.matmul(projection[taps], key.transpose(-1, -2))  # (N, heads, size^2, c)
+            kernels.append((size, additive.contiguous(), mapped_keys))
+        slice_bytes = self.heads * large * large * height * width * query.element_size()
+        step = max(1, PLANAR_CHUNK_BYTES // max(1, slice_bytes))
+        for first in range(0, n, step):
+            chunk = slice(first, min(n, first + step))
+            for half, (size, additive, mapped_keys) in enumerate(kernels):
+                logits = torch.matmul(mapped_keys[chunk], query[chunk])
+                logits = logits.view(-1, self.heads, size * size, height, width)
+                logits += additive
+                attention = torch.softmax(logits, dim=2)
+                neighborhood_weighted_sum_planar(attention, values[chunk, half], size, out=out[chunk, half])
+        return out.reshape(n, channels, height, width)
 
     def forward(self, volume: torch.Tensor, context: torch.Tensor, disparities: int) -> torch.Tensor:
         """Aggregate ``volume`` ``(B*D, C, H, W)`` (batch outer) guided by ``context`` ``(B, Cc, H, W)``."""

@@ -67,15 +67,17 @@ def relative_position_bias(table: torch.Tensor, height: int, width: int, kernel_
     return table.flatten(1)[:, flat.reshape(height, width, k * k)]
 
 
-def neighborhood_weighted_sum_planar(attention: torch.Tensor, value: torch.Tensor, kernel_size: int) -> torch.Tensor:
+def neighborhood_weighted_sum_planar(attention: torch.Tensor, value: torch.Tensor, kernel_size: int,
+                                     out: torch.Tensor | None = None) -> torch.Tensor:
     """:func:`neighborhood_weighted_sum` in a channels-first layout, for speed (same result up to rounding).
 
     Args:
         attention: ``(B, heads, K*K, H, W)``, taps row-major over the clamped window.
         value: ``(B, heads, C, H, W)``.
+        out: optional ``(B, heads, C, H, W)`` tensor (any strides) that receives the sum.
 
     Returns:
-        ``(B, heads, C, H, W)`` in the value dtype.
+        ``(B, heads, C, H, W)`` in the value dtype (``out`` when given).
 
     Tap ``(kh, kw)`` of every query is the value at ``(start_i + kh, start_j + kw)``. Along an axis,
     ``start_i + kh`` runs through ``kh .. kh + L - K`` with the first and last index repeated ``K // 2``
@@ -91,7 +93,12 @@ def neighborhood_weighted_sum_planar(attention: torch.Tensor, value: torch.Tenso
         raise ValueError(f"neighbourhood attention needs an axis of at least {k} pixels, got {height}x{width}")
     attention = attention.to(value.dtype)
     planes = value.reshape(batch * heads, channels, height, width)
-    out = torch.zeros_like(value)
+    if out is None:
+        out = torch.zeros_like(value)
+    else:
+        if out.shape != value.shape:
+            raise ValueError(f"out shape {tuple(out.shape)} does not match value {tuple(value.shape)}")
+        out.zero_()
     for kh in range(k):
         for kw in range(k):
             window = planes[:, :, kh : kh + height - k + 1, kw : kw + width - k + 1]

@@ -10,6 +10,7 @@ import pytest
 import torch
 from torch import nn
 
+from ggev import aggregation
 from ggev.aggregation import DepthAwareDynamicConv, DilatedReparamConv, Hourglass
 from ggev.deploy import (
     FusedSelectiveConvGRU,
@@ -118,6 +119,44 @@ def test_ddca_fast_path_and_folded_norms_equal_the_faithful_block(volume_dim, co
     fast.planar_attention = True
     assert not any(isinstance(m, nn.modules.batchnorm._BatchNorm) for m in fast.modules())
     torch.testing.assert_close(fast(volume, context, disparities), expected, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("slices_per_chunk", [1, 2, 4])
+@torch.no_grad()
+def test_ddca_fast_path_in_chunks_of_slices_equals_the_faithful_block(monkeypatch, slices_per_chunk) -> None:
+    """The fast path takes the disparity slices a cache-sized chunk at a time; with chunks of 1, 2 (a ragged
+    last chunk of 5 slices) and 4 slices it still equals the faithful block, and writes the planar sums in place."""
+    torch.manual_seed(2)
+    block = DepthAwareDynamicConv(16, 96).eval()
+    for name, parameter in block.named_parameters():
+        if name.startswith("rpb"):
+            parameter.data.normal_(0, 0.3)
+    disparities, size = 5, (9, 13)
+    volume = torch.randn(disparities, 16, *size)
+    context = torch.randn(1, 96, *size)
+    expected = block(volume, context, disparities)
+    slice_bytes = block.heads * block.kernel_size**2 * size[0] * size[1] * 4
+    monkeypatch.setattr(aggregation, "PLANAR_CHUNK_BYTES", slices_per_chunk * slice_bytes)
+    block.planar_attention = True
+    calls = []
+    real = aggregation.neighborhood_weighted_sum_planar
+    monkeypatch.setattr(aggregation, "neighborhood_weighted_sum_planar",
+                        lambda attention, *args, **kwargs: calls.append(attention.shape[0]) or real(attention, *args, **kwargs))
+    torch.testing.assert_close(block(volume, context, disparities), expected, rtol=1e-4, atol=1e-4)
+    chunks = [min(slices_per_chunk, disparities - first) for first in range(0, disparities, slices_per_chunk)]
+    assert calls == [n for n in chunks for _ in range(2)]  # both kernels, chunk by chunk
+
+
+def test_planar_neighborhood_sum_into_a_strided_out() -> None:
+    attn = torch.softmax(torch.randn(2, 3, 25, 6, 8), dim=2)
+    value = torch.randn(2, 3, 4, 6, 8)
+    target = torch.full((2, 2, 3, 4, 6, 8), float("nan"))
+    returned = neighborhood_weighted_sum_planar(attn, value, 5, out=target[:, 1])
+    assert returned.data_ptr() == target[:, 1].data_ptr()
+    torch.testing.assert_close(target[:, 1], neighborhood_weighted_sum_planar(attn, value, 5), rtol=0, atol=0)
+    assert torch.isnan(target[:, 0]).all()
+    with pytest.raises(ValueError, match="out shape"):
+        neighborhood_weighted_sum_planar(attn, value, 5, out=target[:, :, 0])
 
 
 @pytest.mark.parametrize(
