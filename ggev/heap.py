@@ -13,17 +13,21 @@ to give freed memory back (``M_TRIM_THRESHOLD`` maximal), so later allocations r
 already mapped. The setting is process-wide and stays: the resident size stays at its high-water mark
 (the next forward needs it again). glibc still falls back to ``mmap`` when the heap cannot grow.
 On another C library (musl, macOS, Windows) it does nothing.
+
+:func:`set_malloc_options` is the one ``mallopt`` wrapper of the project: ``ggev_eval``'s scoring workers
+use it for their own, milder policy (a 32 MiB mmap threshold, a 128 MiB trim threshold). This module
+imports neither torch nor the network.
 """
 
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import functools
 import threading
 
 #: glibc's mallopt parameters (malloc.h).
 _M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
 _M_MMAP_MAX = -4
 #: Largest value mallopt accepts for the trim threshold (an int): never trim.
 _NEVER_TRIM = 2**31 - 1
@@ -46,6 +50,26 @@ def _glibc() -> ctypes.CDLL | None:
     return libc
 
 
+def set_malloc_options(*, trim_threshold: int | None = None, mmap_threshold: int | None = None,
+                       mmap_max: int | None = None) -> bool:
+    """Set glibc's malloc tunables (``mallopt``), process-wide; the ones left None keep their values.
+
+    ``trim_threshold``: free memory at the top of the heap above this many bytes goes back to the OS;
+    ``mmap_threshold``: blocks from this size are served by ``mmap`` (and unmapped on free);
+    ``mmap_max``: at most this many such mappings (0: none). The trim threshold is set first, so that
+    nothing freed while the others change shrinks the heap. Returns False where the C library is not
+    glibc or refused a value, True otherwise.
+    """
+    libc = _glibc()
+    if libc is None:
+        return False
+    for parameter, value in ((_M_TRIM_THRESHOLD, trim_threshold), (_M_MMAP_THRESHOLD, mmap_threshold),
+                             (_M_MMAP_MAX, mmap_max)):
+        if value is not None and libc.mallopt(parameter, value) != 1:
+            return False
+    return True
+
+
 def retaining() -> bool:
     """Whether :func:`retain_freed_memory` has switched this process's malloc over."""
     return _state["retaining"]
@@ -61,11 +85,8 @@ def retain_freed_memory() -> bool:
     with _lock:
         if _state["retaining"]:
             return True
-        libc = _glibc()
-        if libc is None:
-            return False
         # Trim threshold first: once mmap is off, nothing freed may shrink the heap either.
-        if libc.mallopt(_M_TRIM_THRESHOLD, _NEVER_TRIM) != 1 or libc.mallopt(_M_MMAP_MAX, 0) != 1:
+        if not set_malloc_options(trim_threshold=_NEVER_TRIM, mmap_max=0):
             return False
         _state["retaining"] = True
     return True

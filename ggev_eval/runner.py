@@ -752,9 +752,9 @@ def _use_processes(pool: str, workers: int, samples: int) -> bool:
     return pool == "processes" or ("torch" not in sys.modules and distributed.current() is None)
 
 
-#: glibc ``mallopt`` parameters and the values the workers set: freed arrays stay mapped for the next sample.
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
-_WORKER_MALLOC = {_M_MMAP_THRESHOLD: 32 << 20, _M_TRIM_THRESHOLD: 128 << 20}
+#: glibc malloc tunables a scoring worker sets (:func:`ggev.heap.set_malloc_options`): freed arrays stay
+#: mapped for the next sample.
+_WORKER_MALLOC = {"mmap_threshold": 32 << 20, "trim_threshold": 128 << 20}
 
 
 def _worker_setup() -> None:
@@ -764,18 +764,13 @@ def _worker_setup() -> None:
     A sample allocates ~11 MB of short-lived arrays (decoded maps, masks, temporaries); by default glibc maps
     each large one afresh and unmaps it on free, so every sample first-touches every page again: ~2,800 page
     faults a sample, a quarter of a warm sample's CPU time in the kernel. Serving them from a heap that is not
-    trimmed reuses the pages (``mallopt``; a no-op where the C library has none)."""
+    trimmed reuses the pages (``mallopt``; a no-op where the C library is not glibc)."""
     cv2 = sys.modules.get("cv2")
     if cv2 is not None:
         cv2.setNumThreads(0)
-    try:
-        import ctypes
+    from ggev.heap import set_malloc_options  # torch-free (ggev's names import lazily)
 
-        mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):  # not glibc
-        return
-    for parameter, value in _WORKER_MALLOC.items():
-        mallopt(parameter, value)
+    set_malloc_options(**_WORKER_MALLOC)
 
 
 def _outcomes(started: float, times: _Times, gt_cache: GroundTruthCache | None, gt_before: dict[str, int] | None,

@@ -439,3 +439,52 @@ def test_deployed_disparity_head_sums_taps(deployed) -> None:
     from ggev.deploy import TapSumConv2d
 
     assert isinstance(deployed.update_block.disp_head.conv2, TapSumConv2d)
+
+
+def test_malloc_options_are_glibc_only(monkeypatch) -> None:
+    """One mallopt wrapper for the model's policy and the scoring workers'; a no-op answer off glibc."""
+    import ggev.heap
+
+    if ggev.heap._glibc() is not None:
+        assert ggev.heap.set_malloc_options() is True  # nothing asked: nothing refused
+
+    class FakeGlibc:
+        def __init__(self, refuse: int | None = None) -> None:
+            self.calls, self.refuse = [], refuse
+
+        def mallopt(self, parameter: int, value: int) -> int:
+            self.calls.append((parameter, value))
+            return 0 if parameter == self.refuse else 1
+
+    fake = FakeGlibc()
+    monkeypatch.setattr(ggev.heap, "_glibc", lambda: fake)
+    assert ggev.heap.set_malloc_options(mmap_max=0, mmap_threshold=5, trim_threshold=7) is True
+    assert fake.calls == [(-1, 7), (-3, 5), (-4, 0)]  # M_TRIM_THRESHOLD first, then M_MMAP_THRESHOLD, M_MMAP_MAX
+    fake = FakeGlibc(refuse=-3)
+    assert ggev.heap.set_malloc_options(mmap_threshold=5, mmap_max=0) is False and fake.calls == [(-3, 5)]
+    monkeypatch.setattr(ggev.heap, "_glibc", lambda: None)
+    assert ggev.heap.set_malloc_options(trim_threshold=1 << 20) is False
+
+
+def test_scoring_workers_take_their_malloc_policy_from_ggev_heap(monkeypatch) -> None:
+    import ggev.heap
+    from ggev_eval import runner
+
+    calls = []
+    monkeypatch.setattr(ggev.heap, "set_malloc_options", lambda **options: calls.append(options) or True)
+    runner._worker_setup()
+    assert calls == [{"mmap_threshold": 32 << 20, "trim_threshold": 128 << 20}]
+
+
+def test_ggev_heap_and_padding_import_without_torch() -> None:
+    """ggev's public names import lazily: a scoring worker's ggev.heap must not pull in torch (~1.7 s)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, ggev.heap, ggev\n"
+            "before = 'torch' in sys.modules\n"
+            "assert sorted(ggev.__all__) == ggev.__all__ and 'load' in dir(ggev)\n"
+            "load, deploy = ggev.load, ggev.deploy.deploy\n"
+            "print(before, 'torch' in sys.modules, load.__module__, deploy.__module__)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "True", "ggev.checkpoint", "ggev.deploy"]
