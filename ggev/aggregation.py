@@ -102,8 +102,9 @@ class SqueezeExcite(nn.Module):
 
 
 #: Logits per chunk of disparity slices in :meth:`DepthAwareDynamicConv.planar_aggregation`: about the
-#: size of a last-level cache (the 1/8-scale block took 0.55x of its unchunked CPU time at 1 thread,
-#: 0.63-0.70x of its wall time at 2, with 24-48 MB chunks on a 32 MB L3).
+#: size of a last-level cache. At 1/8 of 384x1248 on a 32 MB L3, chunks of 24-48 MB took the aggregation
+#: 0.55x of its unchunked CPU time at 1 thread and 0.63-0.70x of its wall time at 2; the whole block
+#: 0.81x and 0.83x (benchmarks/results/model_cpu_attempts.md #24).
 PLANAR_CHUNK_BYTES = 32 << 20
 
 
