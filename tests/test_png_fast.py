@@ -266,15 +266,16 @@ def test_folder_reads_each_prediction_once(tmp_path, monkeypatch):
     _same(copy.predict(sample), prediction)
 
 
-def test_folder_keys_first_then_decodes_the_hashed_bytes(tmp_path, monkeypatch):
-    """The runner may key a sample on the file's content before predicting it: still one read."""
+def test_folder_keyed_on_content_before_a_predict_hashes_the_file_itself(tmp_path, monkeypatch):
+    """Not the runner's order (it predicts before keying on content), but still right: the content key hashes
+    the file, and the predict that follows reads it and serves the next content key from that read."""
     from ggev_eval.io import identity
 
     method, sample, values, expected = _folder_case(tmp_path, "000004_10")
     assert method.method_inputs(sample, content=True) == {"prediction": expected}
+    _same(method.predict(sample), io.decode_kitti_prediction(values))
     monkeypatch.setattr(identity, "read_identified", _no_read)
     monkeypatch.setattr(identity, "sha256_file", _no_read)
-    _same(method.predict(sample), io.decode_kitti_prediction(values))
-    assert not method._reads  # nothing kept for a content key that was already given
+    assert method.method_inputs(sample, content=True) == {"prediction": expected}
     with pytest.raises(AssertionError, match="read a second time"):
-        method.predict(sample)  # the kept bytes served one predict; the next one reads again
+        method.method_inputs(sample, content=True)  # the kept identity served one content key

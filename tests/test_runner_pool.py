@@ -58,6 +58,28 @@ def test_processes_and_threads_give_identical_results(kitti: Path, tmp_path: Pat
     assert counts["processes", "cold"]["stored"] == samples and counts["processes", "warm"]["hits"] == samples
 
 
+def test_a_folder_run_reads_each_prediction_once(kitti: Path, tmp_path: Path, monkeypatch):
+    """The runner keys a sample on its files' stat, predicts it, then keys the new items on the content the
+    folder method read: one read of each prediction file, none to hash it again."""
+    from ggev_eval.io import identity
+
+    pred_dir = (kitti / "kitti2015" / "training" / "disp_noc_0").resolve()
+    reads: dict[str, int] = {}
+    for name in ("read_identified", "sha256_file"):
+        real = getattr(identity, name)
+
+        def counted(path, *args, _real=real, **kwargs):
+            if Path(path).resolve().parent == pred_dir:
+                reads[Path(path).name] = reads.get(Path(path).name, 0) + 1
+            return _real(path, *args, **kwargs)
+
+        monkeypatch.setattr(identity, name, counted)
+    monkeypatch.setenv("GGEV_CACHE", str(tmp_path / "cache"))
+    evaluate(load_protocol("kitti2015"), build_method("folder", {"pred_dir": str(pred_dir)}), tmp_path / "run",
+             data_root=kitti, pool="threads", scorers=2, progress=Progress(enabled=False))
+    assert len(reads) == 3 and set(reads.values()) == {1}, reads
+
+
 def test_a_bad_prediction_file_is_named_in_one_line(kitti: Path, tmp_path: Path):
     """Through the CLI in a fresh interpreter (no torch imported: the run forks its workers)."""
     predictions = tmp_path / "pred"

@@ -15,10 +15,10 @@ per-dataset names are the dataset descriptor's ``predictions`` (:mod:`ggev_eval.
 Values: PFM and ``.npy`` as stored (``inf``/NaN kept); a KITTI PNG's invalid pixels (stored 0) become
 ``+inf``, which every invalid-prediction rule of the metric engine treats as invalid.
 
-Each prediction file is read once, whichever the runner asks first: :meth:`FolderMethod.predict` keeps
-the identity (with the sha256) of the bytes it decoded for the next ``method_inputs(content=True)``, and
-``method_inputs(content=True)`` keeps the bytes it hashed (a PNG or ``.npy``) for the next ``predict``,
-which decodes them from memory. The path resolved for the sample's stat key is the one read.
+Each prediction file is read once in a run: the runner keys a sample on its files' stat, predicts it, then
+keys the new items on content (``method_inputs(content=True)``); :meth:`FolderMethod.predict` keeps the
+identity (with the sha256) of the bytes it decoded for that call. The path resolved for the stat key is the
+one read.
 """
 
 from __future__ import annotations
@@ -143,10 +143,8 @@ class FolderMethod:
         Option("check_shape", "bool", True, "compare each prediction's size with its sample's image size"),
     )
 
-    #: How many samples' resolved paths and read identities are remembered (see :meth:`_remember`) ...
+    #: How many samples' resolved paths and read identities are remembered (see :meth:`_remember`).
     _MEMORY = 8192
-    #: ... and how many files' bytes, read for their sha256 and kept for the ``predict`` that follows.
-    _MEMORY_BYTES = 8
 
     def __init__(self, pred_dir: str | os.PathLike[str], *, algo: str | None = None, check_shape: bool = True) -> None:
         self.pred_dir = Path(pred_dir).expanduser()
@@ -160,24 +158,22 @@ class FolderMethod:
         self._lock = threading.Lock()
         self._paths: dict[int, tuple[Sample, Path]] = {}  # resolved for the stat key, read by predict
         self._reads: dict[int, tuple[Sample, dict[str, Any]]] = {}  # identity of the bytes predict decoded
-        self._bytes: dict[int, tuple[Sample, tuple[Path, bytes]]] = {}  # hashed by method_inputs, for predict
 
     def __getstate__(self) -> dict[str, Any]:  # picklable (process pools): the memory stays behind
         return {key: value for key, value in self.__dict__.items()
-                if key not in ("_lock", "_paths", "_reads", "_bytes")}
+                if key not in ("_lock", "_paths", "_reads")}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._start_memory()
 
-    def _remember(self, memory: dict[int, tuple[Sample, Any]], sample: Sample, value: Any,
-                  limit: int = _MEMORY) -> None:
-        """Keep ``value`` for ``sample`` (the object itself, held so its ``id`` stays unique), at most ``limit``
-        entries, oldest out first."""
+    def _remember(self, memory: dict[int, tuple[Sample, Any]], sample: Sample, value: Any) -> None:
+        """Keep ``value`` for ``sample`` (the object itself, held so its ``id`` stays unique), at most
+        :attr:`_MEMORY` entries, oldest out first."""
         with self._lock:
             memory.pop(id(sample), None)
             memory[id(sample)] = (sample, value)
-            while len(memory) > limit:
+            while len(memory) > self._MEMORY:
                 del memory[next(iter(memory))]
 
     def _recall(self, memory: dict[int, tuple[Sample, Any]], sample: Sample) -> Any:
@@ -213,20 +209,15 @@ class FolderMethod:
     def predict(self, sample: Sample, left: np.ndarray | None = None, right: np.ndarray | None = None) -> np.ndarray:
         """The stored disparity for ``sample``, float32 (H, W); the images are ignored.
 
-        Decodes the bytes ``method_inputs(sample, content=True)`` just hashed, if it did; otherwise reads the
-        file once and keeps the identity of those bytes (with their sha256) for the next such call.
+        Reads the file once and keeps the identity of those bytes (with their sha256) for the next
+        ``method_inputs(sample, content=True)``.
         """
         from ggev_eval.io.identity import read_identified
 
-        hashed = self._recall(self._bytes, sample)
-        if hashed is not None:
-            path, data = hashed
-            disparity = read_prediction(path, data)
-        else:
-            path = self._recall(self._paths, sample) or self.resolve(sample)
-            data, identity = read_identified(path)
-            disparity = read_prediction(path, data)
-            self._remember(self._reads, sample, identity)
+        path = self._recall(self._paths, sample) or self.resolve(sample)
+        data, identity = read_identified(path)
+        disparity = read_prediction(path, data)
+        self._remember(self._reads, sample, identity)
         if self.check_shape and "width" in sample.meta and "height" in sample.meta:
             expected = (int(sample.meta["height"]), int(sample.meta["width"]))
             if disparity.shape != expected:
@@ -241,25 +232,18 @@ class FolderMethod:
         """The prediction file's identity (``content``: with its sha256): the cache keys the sample on it.
 
         With ``content``, right after :meth:`predict` read the file: the identity of the bytes it decoded
-        (no second read); before it, the file is read here and its bytes (a PNG or ``.npy``: decoded from
-        memory) kept for that :meth:`predict`. The path resolved here is the one :meth:`predict` reads.
+        (no second read); otherwise the file is hashed here. The path resolved here is the one the next
+        :meth:`predict` reads.
         """
-        from ggev_eval.io.identity import file_identity, read_identified
+        from ggev_eval.io.identity import file_identity
 
         if content:
             read = self._recall(self._reads, sample)
             if read is not None:
                 return {"prediction": read}
         path = self.resolve(sample)
-        if not content:
-            self._remember(self._paths, sample, path)
-            return {"prediction": file_identity(path)}
-        if path.suffix.lower() not in (".png", ".npy"):  # a PFM is memory-mapped from its path: hash in chunks
-            self._remember(self._paths, sample, path)
-            return {"prediction": file_identity(path, content=True)}
-        data, identity = read_identified(path)
-        self._remember(self._bytes, sample, (path, data), self._MEMORY_BYTES)
-        return {"prediction": identity}
+        self._remember(self._paths, sample, path)
+        return {"prediction": file_identity(path, content=content)}
 
     def provenance(self) -> Mapping[str, Any]:
         """The folder and ``algo``.
