@@ -293,15 +293,16 @@ def _cpu_autocast() -> bool:
         return torch.is_autocast_cpu_enabled()
 
 
-def _winograd_applies(x: torch.Tensor, weight: torch.Tensor) -> bool:
-    """NNPACK serves plain float32 CPU tensors only: autocast (bf16) and CUDA take the usual path."""
+def _plain_cpu_float32(x: torch.Tensor, weight: torch.Tensor) -> bool:
+    """Whether NNPACK's and oneDNN's prepacked kernels apply: plain float32 CPU tensors only (autocast, bf16
+    and CUDA take the usual path)."""
     return (x.device.type == "cpu" and x.dtype == torch.float32 and weight.dtype == torch.float32
             and not _cpu_autocast())
 
 
 def conv2d_3x3(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
     """A dense stride-1 3x3 convolution with padding 1, by Winograd (NNPACK) where it applies."""
-    if _winograd_applies(x, weight):
+    if _plain_cpu_float32(x, weight):
         return torch._nnpack_spatial_convolution(x, weight, bias, [1, 1])
     return F.conv2d(x, weight, bias, padding=1)
 
@@ -416,7 +417,7 @@ class OneDNNLinear(nn.Module):
         return {**super().__getstate__(), "_packed": None}
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if _winograd_applies(x, self.weight):
+        if _plain_cpu_float32(x, self.weight):
             if self._packed is None:
                 self._packed = torch.ops.mkldnn._reorder_linear_weight(self.weight.detach(), None)
             return torch.ops.mkldnn._linear_pointwise(x, self._packed, self.bias, self.activation, [],
